@@ -1,0 +1,28 @@
+"""UA-Pose: uncertainty-aware 6D pose estimation and online object completion.
+
+The repository root is both the Blender extension (``register``/``unregister`` below) and the
+Python package ``uapose``. Subpackages:
+
+- ``core``: the method (torch/numpy only; never imports bpy).
+- ``render``: Blender-side data generation and inspection renders (imports bpy).
+- ``uapose_addon``: the Blender UI (panel, operators, properties).
+- ``cli``: the ``uapose`` command line.
+
+Importing this package is cheap: nothing heavy (torch, bpy) is imported until it is used.
+"""
+
+__version__ = "0.1.0"
+
+
+def register() -> None:
+    """Blender entry point: register the add-on's classes (imports bpy, never torch)."""
+    from .uapose_addon import register as _register
+
+    _register()
+
+
+def unregister() -> None:
+    """Blender entry point: unregister the add-on's classes."""
+    from .uapose_addon import unregister as _unregister
+
+    _unregister()

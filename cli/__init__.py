@@ -1,0 +1,62 @@
+"""The ``uapose`` command line.
+
+Each subcommand lives in its own module of this package and defines
+``add_arguments(parser)`` and ``run(args) -> int``. Heavy imports (torch, bpy) happen inside
+``run`` so that ``uapose --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+# subcommand -> (module in this package, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("demo", "make a short sequence, run UA-Pose and the baseline, write a report"),
+    "synth": ("synth", "render a synthetic RGB-D test sequence with Blender"),
+    "run": ("run", "estimate poses over a sequence (UA-Pose online loop)"),
+    "eval": ("eval", "score a RUN folder against a sequence's ground truth"),
+    "bench": ("bench", "the development suite: full method, baseline and ablations"),
+    "bench-render": ("bench_render", "benchmark the batched CPU rasteriser"),
+    "bench-model": ("bench_model", "benchmark building the hybrid object model"),
+    "bench-pose": ("bench_pose", "benchmark registration and tracking"),
+    "scene": ("scene", "build a Blender results scene (.blend and a Workbench render) from a RUN"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    return {
+        name: (module, help_)
+        for name, (module, help_) in COMMANDS.items()
+        if importlib.util.find_spec(f"{__name__}.{module}") is not None
+    }
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
+    parser = argparse.ArgumentParser(
+        prog="uapose",
+        description="UA-Pose: uncertainty-aware 6D pose estimation from partial references.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    modules: dict[str, object] = {}
+    for name, (module_name, help_) in _available().items():
+        module = importlib.import_module(f"{__name__}.{module_name}")
+        p = sub.add_parser(name, help=help_, description=help_)
+        module.add_arguments(p)
+        modules[name] = module
+    return parser, modules
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, modules = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(modules[args.command].run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

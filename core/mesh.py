@@ -1,0 +1,118 @@
+"""The explicit half of the hybrid model: a triangle mesh with vertex colours and uncertainty.
+
+``u = 0`` marks a vertex seen in a view the model was built from, ``u = 1`` an unseen one
+(SPEC section 2). Saved as PLY with vertex colours and a float ``uncertainty`` vertex property,
+which trimesh and Blender both read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class ObjectMesh:
+    """A triangle mesh in the object frame (metres) with per-vertex colour and uncertainty."""
+
+    vertices: np.ndarray
+    """(V, 3) float32 positions in metres."""
+    faces: np.ndarray
+    """(F, 3) int32 vertex indices, counter-clockwise seen from outside."""
+    colors: np.ndarray = field(default=None)  # type: ignore[assignment]
+    """(V, 3) uint8 RGB; mid grey when not given."""
+    uncertainty: np.ndarray = field(default=None)  # type: ignore[assignment]
+    """(V,) float32, 0 = seen, 1 = unseen; all seen when not given."""
+
+    def __post_init__(self) -> None:
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int32)
+        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise ValueError(f"vertices: expected (V, 3), got {self.vertices.shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3:
+            raise ValueError(f"faces: expected (F, 3), got {self.faces.shape}")
+        n = len(self.vertices)
+        if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= n):
+            raise ValueError(f"faces: indices must lie in [0, {n}), got [{self.faces.min()}, {self.faces.max()}]")
+        if self.colors is None:
+            self.colors = np.full((n, 3), 128, np.uint8)
+        self.colors = np.ascontiguousarray(np.asarray(self.colors)[:, :3], dtype=np.uint8)
+        if self.uncertainty is None:
+            self.uncertainty = np.zeros(n, np.float32)
+        self.uncertainty = np.ascontiguousarray(self.uncertainty, dtype=np.float32).reshape(-1)
+        if len(self.colors) != n or len(self.uncertainty) != n:
+            raise ValueError(
+                f"colors {self.colors.shape} / uncertainty {self.uncertainty.shape} do not match {n} vertices")
+
+    @property
+    def radius(self) -> float:
+        """Bounding-sphere radius about the bounding-box centre (metres)."""
+        centre = (self.vertices.min(0) + self.vertices.max(0)) / 2
+        return float(np.linalg.norm(self.vertices - centre, axis=1).max())
+
+    @property
+    def center(self) -> np.ndarray:
+        """(3,) bounding-box centre."""
+        return (self.vertices.min(0) + self.vertices.max(0)).astype(np.float64) / 2
+
+    @property
+    def seen_fraction(self) -> float:
+        """Fraction of vertices marked seen."""
+        return float(np.mean(self.uncertainty < 0.5)) if len(self.uncertainty) else 0.0
+
+    def to_trimesh(self):
+        import trimesh
+
+        m = trimesh.Trimesh(self.vertices, self.faces, process=False)
+        m.visual.vertex_colors = np.concatenate([self.colors, np.full((len(self.colors), 1), 255, np.uint8)], 1)
+        m.vertex_attributes["uncertainty"] = self.uncertainty
+        return m
+
+    def save_ply(self, path: str | Path) -> Path:
+        """Write a binary PLY with colours and the ``uncertainty`` vertex property."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.to_trimesh().export(path)
+        return path
+
+    @classmethod
+    def from_trimesh(cls, mesh, uncertainty: np.ndarray | None = None) -> "ObjectMesh":
+        """From a ``trimesh.Trimesh`` (vertex colours, or texture colours sampled per vertex)."""
+        colors = None
+        visual = mesh.visual
+        if getattr(visual, "kind", None) == "texture":
+            visual = visual.to_color()
+        if getattr(visual, "kind", None) == "vertex":
+            colors = np.asarray(visual.vertex_colors)[:, :3]
+        elif getattr(visual, "kind", None) == "face":
+            colors = np.asarray(visual.face_colors)[:, :3]
+            per_vertex = np.zeros((len(mesh.vertices), 3))
+            count = np.zeros(len(mesh.vertices))
+            for k in range(3):
+                np.add.at(per_vertex, mesh.faces[:, k], colors)
+                np.add.at(count, mesh.faces[:, k], 1)
+            colors = (per_vertex / np.maximum(count, 1)[:, None]).astype(np.uint8)
+        return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors, uncertainty)
+
+
+def load_mesh(path: str | Path) -> ObjectMesh:
+    """Load a mesh file (PLY, OBJ, GLB, ...) as an :class:`ObjectMesh`.
+
+    A PLY written by :meth:`ObjectMesh.save_ply` keeps its ``uncertainty``; any other file is
+    taken as fully seen. Textured meshes get per-vertex colours sampled from their texture.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"mesh file not found: {path}")
+    loaded = trimesh.load(path, process=False, force="mesh")
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise ValueError(f"{path}: no triangle mesh in the file")
+    uncertainty = None
+    raw = loaded.metadata.get("_ply_raw", {}).get("vertex", {}).get("data") if loaded.metadata else None
+    if raw is not None and "uncertainty" in raw.dtype.names:
+        uncertainty = np.asarray(raw["uncertainty"], np.float32).reshape(-1)
+    return ObjectMesh.from_trimesh(loaded, uncertainty)
