@@ -1,0 +1,1 @@
+"""Pose estimation: hypotheses, render-and-compare refinement, uncertainty-aware selection, tracking (SPEC section 3)."""
