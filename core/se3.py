@@ -45,7 +45,9 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     if np.any(near_pi):
         # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
         Rp = R[near_pi]
-        B = (Rp + np.eye(3)) / 2.0
+        c = cos[near_pi][..., None, None]
+        # Symmetric part: (R + R^T) / 2 = cos I + (1 - cos) a a^T, free of the sin term.
+        B = ((Rp + np.swapaxes(Rp, -1, -2)) / 2.0 - c * np.eye(3)) / (1.0 - c)
         col = np.argmax(np.diagonal(B, axis1=-2, axis2=-1), axis=-1)
         axis = B[np.arange(len(Rp)), :, col]
         axis /= np.linalg.norm(axis, axis=-1, keepdims=True)

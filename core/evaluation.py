@@ -1,0 +1,89 @@
+"""Scoring a RUN folder against a sequence's ground truth (``uapose eval``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .metrics import add, adds, align_to_first_frame, auc, chamfer_distance_cm, sample_surface
+from .run_folder import read_run_poses, read_summary
+from .sequence import Sequence, SequenceError
+
+N_CD_POINTS = 20000
+
+
+def _load_trimesh(path: Path):
+    import trimesh
+
+    mesh = trimesh.load(path, process=False, force="mesh")
+    if len(mesh.faces) == 0:
+        raise SequenceError(f"{path}: no triangles")
+    return mesh
+
+
+def evaluate_run(seq_dir: str | Path, run_dir: str | Path, align: str = "auto") -> dict:
+    """ADD / ADD-S AUC over every frame with ground truth, and the final model's Chamfer distance.
+
+    Args:
+        align: "auto" (align through frame 0 when RUN/summary.json says the run started from the
+            first frame), "first-frame" or "none".
+
+    Returns:
+        dict with add_auc, adds_auc, cd_cm (None without RUN/model/final.ply or SEQ/model/),
+        n_frames, n_rebuild (None when unknown), aligned, per_frame [{frame, add_m, adds_m, missing}].
+        A frame without a pose file scores as a failure (infinite error).
+    """
+    seq = Sequence(seq_dir)
+    run_dir = Path(run_dir)
+    summary = read_summary(run_dir)
+    gt = seq.gt_poses()
+    scored = [i for i, T in enumerate(gt) if T is not None]
+    if not scored:
+        raise SequenceError(f"{seq.pose_dir}: no ground-truth poses to score against")
+    model_path = seq.model_path
+    if model_path is None:
+        raise SequenceError(f"{seq.root / 'model'}: missing (ADD needs the ground-truth mesh)")
+    gt_mesh = _load_trimesh(model_path)
+    points = np.asarray(gt_mesh.vertices, dtype=np.float64)
+    est = read_run_poses(run_dir, seq.names)
+
+    if align == "auto":
+        align = "first-frame" if summary.get("start") == "first_frame" else "none"
+    if align not in ("first-frame", "none"):
+        raise ValueError(f"align: expected 'auto', 'first-frame' or 'none', got {align!r}")
+    A = np.eye(4)
+    if align == "first-frame":
+        if est[0] is None or gt[0] is None:
+            raise SequenceError(f"{run_dir}: aligning through frame 0 needs its estimated and true pose")
+        A = np.linalg.inv(est[0]) @ gt[0]
+        est = [None if T is None else align_to_first_frame([est[0], T], gt[0])[1] for T in est]
+
+    per_frame = []
+    for i in scored:
+        if est[i] is None:
+            e_add = e_adds = float("inf")
+        else:
+            e_add, e_adds = add(est[i], gt[i], points), adds(est[i], gt[i], points)
+        per_frame.append({"frame": i, "add_m": e_add, "adds_m": e_adds, "missing": est[i] is None})
+
+    cd = None
+    final = run_dir / "model" / "final.ply"
+    if final.is_file():
+        pred = _load_trimesh(final)
+        # The model lives in the run's object frame o'; x_o = inv(A) x_o'.
+        pred_pts = sample_surface(pred.vertices, pred.faces, N_CD_POINTS, seed=0)
+        pred_pts = pred_pts @ np.linalg.inv(A)[:3, :3].T + np.linalg.inv(A)[:3, 3]
+        gt_pts = sample_surface(gt_mesh.vertices, gt_mesh.faces, N_CD_POINTS, seed=1)
+        cd = chamfer_distance_cm(pred_pts, gt_pts)
+
+    return {
+        "add_auc": auc([f["add_m"] for f in per_frame]),
+        "adds_auc": auc([f["adds_m"] for f in per_frame]),
+        "cd_cm": cd,
+        "n_frames": len(per_frame),
+        "n_missing": sum(1 for f in per_frame if not np.isfinite(f["add_m"])),
+        "n_rebuild": summary.get("n_rebuild"),
+        "aligned": align == "first-frame",
+        "per_frame": per_frame,
+    }
