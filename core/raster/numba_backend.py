@@ -1,0 +1,450 @@
+"""The CPU rasteriser: numba kernels, one thread per pose (``prange``), z-buffer plus a resolve pass.
+
+How a batch renders (see ``docs/rasteriser.md``):
+
+1. Per pose, every vertex goes to the camera frame (``R v + t``) and to pixels with that pose's K.
+2. Visibility pass: each face is rasterised into a per-pose ``1/z`` buffer and a face-id buffer.
+   Pixel centres sit on integer coordinates (SPEC section 7): face ``f`` covers pixel ``(u, v)`` when
+   the point ``(u, v)`` lies inside or on the projected triangle. Edge functions of a shared edge
+   are always evaluated with its two vertices in index order, so two faces sharing an edge get
+   exactly opposite values and no pixel centre falls through the crack between them.
+3. Resolve pass: each covered pixel recomputes its face's barycentrics once and fills planar
+   depth (``z = 1 / sum(b_i / z_i)``, exact for a planar triangle), perspective-correct colour,
+   uncertainty and normals. Only the winning face is shaded, so overdraw costs no shading.
+
+Back faces (``backface``):
+
+- ``"auto"`` (default): cull back faces when the mesh is a closed, consistently oriented surface
+  (after welding vertices that share a position, e.g. along UV seams), since no back face of
+  such a surface can be seen from outside; otherwise render both sides. An inward-oriented
+  closed mesh (negative signed volume) has its other side culled.
+- ``"cull"``: always cull faces whose vertices run clockwise on screen (back faces of a
+  counter-clockwise-outward mesh).
+- ``"none"``: render both sides (correct for any mesh, about twice the rasterisation work on a
+  closed one). Seen through a hole, an open mesh shows its inside.
+
+Faces with a vertex closer than ``znear`` to the camera plane are dropped (no clipping).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import Literal
+
+import numba as nb
+import numpy as np
+
+from ..camera import check_intrinsics
+from ..mesh import ObjectMesh
+from .base import RenderOutput
+
+MAPS = ("rgb", "uncertainty", "normals")
+
+UNCERTAIN_THRESHOLD = 0.5
+"""A pixel is uncertain when its perspective-correct interpolated vertex uncertainty is >= this."""
+
+
+# ----------------------------------------------------------------------------------------------
+# mesh preparation (cached per mesh content)
+
+
+@dataclass
+class _Prepared:
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int32
+    colors: np.ndarray  # (V, 3) float32
+    uncertainty: np.ndarray  # (V,) float32
+    vertex_normals: np.ndarray  # (V, 3) float64 unit (object frame)
+    closed_sign: int  # +1 closed outward, -1 closed inward, 0 open / inconsistent
+
+
+_CACHE: dict[bytes, _Prepared] = {}
+_CACHE_MAX = 8
+
+
+def _mesh_key(mesh: ObjectMesh) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for a in (mesh.vertices, mesh.faces, mesh.colors, mesh.uncertainty):
+        h.update(np.ascontiguousarray(a).view(np.uint8).reshape(-1))
+        h.update(str(a.shape).encode())
+    return h.digest()
+
+
+def closed_orientation(vertices: np.ndarray, faces: np.ndarray) -> int:
+    """+1 / -1 when the surface is closed and consistently oriented outward / inward, else 0.
+
+    Vertices sharing a position are welded first (UV seams split vertices without opening the
+    surface). Closed and consistent means: for every edge, the faces using it as ``a -> b``
+    are exactly as many as those using it as ``b -> a``. The sign is that of the enclosed volume.
+
+    Args:
+        vertices: (V, 3) positions.
+        faces: (F, 3) vertex indices.
+    """
+    if len(faces) == 0:
+        return 0
+    v = np.asarray(vertices, np.float64)
+    scale = max(float(np.abs(v).max()), 1e-12)
+    q = np.round(v / (scale * 1e-9)).astype(np.int64)
+    _, weld = np.unique(q, axis=0, return_inverse=True)
+    weld = weld.reshape(-1)
+    f = weld[np.asarray(faces, np.int64)]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    if len(f) == 0:
+        return 0
+    a = f.reshape(-1)
+    b = np.roll(f, -1, axis=1).reshape(-1)
+    n = int(weld.max()) + 1
+    fwd = np.sort(a * n + b)
+    rev = np.sort(b * n + a)
+    if not np.array_equal(fwd, rev):
+        return 0
+    p = v[np.unique(q, axis=0, return_index=True)[1]][f]  # welded positions (F, 3, 3)
+    volume = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
+    if abs(volume) < 1e-18:
+        return 0
+    return 1 if volume > 0 else -1
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted unit vertex normals (positions welded so seams stay smooth)."""
+    v = np.asarray(vertices, np.float64)
+    scale = max(float(np.abs(v).max()), 1e-12)
+    q = np.round(v / (scale * 1e-9)).astype(np.int64)
+    _, weld = np.unique(q, axis=0, return_inverse=True)
+    weld = weld.reshape(-1)
+    tri = v[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
+    acc = np.zeros((int(weld.max()) + 1, 3))
+    for k in range(3):
+        np.add.at(acc, weld[faces[:, k]], fn)
+    n = acc[weld]
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(norm > 0, n / np.maximum(norm, 1e-300), 0.0)
+
+
+def prepare_mesh(mesh: ObjectMesh) -> _Prepared:
+    """Per-mesh arrays the kernels use, cached by mesh content (a changed mesh is re-prepared)."""
+    key = _mesh_key(mesh)
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit
+    prepared = _Prepared(
+        vertices=np.ascontiguousarray(mesh.vertices, np.float64),
+        faces=np.ascontiguousarray(mesh.faces, np.int32),
+        colors=np.ascontiguousarray(mesh.colors, np.float32),
+        uncertainty=np.ascontiguousarray(mesh.uncertainty, np.float32),
+        vertex_normals=np.ascontiguousarray(_vertex_normals(mesh.vertices, mesh.faces)),
+        closed_sign=closed_orientation(mesh.vertices, mesh.faces),
+    )
+    if len(_CACHE) >= _CACHE_MAX:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = prepared
+    return prepared
+
+
+# ----------------------------------------------------------------------------------------------
+# kernels
+
+
+@nb.njit(cache=True, inline="always")
+def _edge(xs, ys, i, j, px, py):
+    """Edge function of the directed edge i -> j at (px, py), evaluated in vertex-index order."""
+    if i < j:
+        return (xs[j] - xs[i]) * (py - ys[i]) - (ys[j] - ys[i]) * (px - xs[i])
+    return -((xs[i] - xs[j]) * (py - ys[j]) - (ys[i] - ys[j]) * (px - xs[j]))
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _render_kernel(
+    verts, faces, colors, unc, vnormals, Ks, Rs, ts, height, width, cull, znear, flat_normals,
+    do_rgb, do_unc, do_normals,
+    depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out,
+):
+    n_pose = Rs.shape[0]
+    n_vert = verts.shape[0]
+    n_face = faces.shape[0]
+    for n in nb.prange(n_pose):
+        fx = Ks[n, 0, 0]
+        sk = Ks[n, 0, 1]
+        cx = Ks[n, 0, 2]
+        fy = Ks[n, 1, 1]
+        cy = Ks[n, 1, 2]
+        r00 = Rs[n, 0, 0]; r01 = Rs[n, 0, 1]; r02 = Rs[n, 0, 2]
+        r10 = Rs[n, 1, 0]; r11 = Rs[n, 1, 1]; r12 = Rs[n, 1, 2]
+        r20 = Rs[n, 2, 0]; r21 = Rs[n, 2, 1]; r22 = Rs[n, 2, 2]
+        t0 = ts[n, 0]; t1 = ts[n, 1]; t2 = ts[n, 2]
+
+        # 1. vertices to camera and pixels
+        xs = np.empty(n_vert)
+        ys = np.empty(n_vert)
+        zs = np.empty(n_vert)
+        for i in range(n_vert):
+            X = r00 * verts[i, 0] + r01 * verts[i, 1] + r02 * verts[i, 2] + t0
+            Y = r10 * verts[i, 0] + r11 * verts[i, 1] + r12 * verts[i, 2] + t1
+            Z = r20 * verts[i, 0] + r21 * verts[i, 1] + r22 * verts[i, 2] + t2
+            zs[i] = Z
+            if Z > znear:
+                iz = 1.0 / Z
+                xs[i] = fx * X * iz + sk * Y * iz + cx
+                ys[i] = fy * Y * iz + cy
+            else:
+                xs[i] = 0.0
+                ys[i] = 0.0
+
+        # 2. visibility: 1/z buffer and face ids
+        izb = np.zeros((height, width), np.float32)
+        fid = fid_out[n]
+        for v in range(height):
+            for u in range(width):
+                fid[v, u] = -1
+        for f in range(n_face):
+            a = faces[f, 0]
+            b = faces[f, 1]
+            c = faces[f, 2]
+            za = zs[a]
+            zb = zs[b]
+            zc = zs[c]
+            if za <= znear or zb <= znear or zc <= znear:
+                continue
+            xa = xs[a]; ya = ys[a]
+            xb = xs[b]; yb = ys[b]
+            xc = xs[c]; yc = ys[c]
+            area = (xb - xa) * (yc - ya) - (yb - ya) * (xc - xa)
+            if area == 0.0 or area * cull > 0.0:
+                continue
+            u0 = int(np.ceil(min(xa, min(xb, xc))))
+            u1 = int(np.floor(max(xa, max(xb, xc))))
+            if u0 > u1 or u1 < 0 or u0 >= width:
+                continue
+            v0 = int(np.ceil(min(ya, min(yb, yc))))
+            v1 = int(np.floor(max(ya, max(yb, yc))))
+            if v0 > v1 or v1 < 0 or v0 >= height:
+                continue
+            u0 = max(u0, 0)
+            v0 = max(v0, 0)
+            u1 = min(u1, width - 1)
+            v1 = min(v1, height - 1)
+            inv_area = 1.0 / area
+            iza = 1.0 / za
+            izb_ = 1.0 / zb
+            izc = 1.0 / zc
+            for v in range(v0, v1 + 1):
+                py = float(v)
+                for u in range(u0, u1 + 1):
+                    px = float(u)
+                    wa = _edge(xs, ys, b, c, px, py) * inv_area
+                    if wa < 0.0:
+                        continue
+                    wb = _edge(xs, ys, c, a, px, py) * inv_area
+                    if wb < 0.0:
+                        continue
+                    wc = _edge(xs, ys, a, b, px, py) * inv_area
+                    if wc < 0.0:
+                        continue
+                    iz = wa * iza + wb * izb_ + wc * izc
+                    if iz > izb[v, u]:
+                        izb[v, u] = iz
+                        fid[v, u] = f
+
+        # 3. resolve: depth, mask and the optional maps of the winning face
+        dep = depth_out[n]
+        msk = mask_out[n]
+        for v in range(height):
+            py = float(v)
+            for u in range(width):
+                f = fid[v, u]
+                if f < 0:
+                    dep[v, u] = 0.0
+                    msk[v, u] = False
+                    if do_rgb:
+                        rgb_out[n, v, u, 0] = 0
+                        rgb_out[n, v, u, 1] = 0
+                        rgb_out[n, v, u, 2] = 0
+                    if do_unc:
+                        unc_out[n, v, u] = False
+                    if do_normals:
+                        nrm_out[n, v, u, 0] = 0.0
+                        nrm_out[n, v, u, 1] = 0.0
+                        nrm_out[n, v, u, 2] = 0.0
+                    continue
+                px = float(u)
+                a = faces[f, 0]
+                b = faces[f, 1]
+                c = faces[f, 2]
+                area = (xs[b] - xs[a]) * (ys[c] - ys[a]) - (ys[b] - ys[a]) * (xs[c] - xs[a])
+                inv_area = 1.0 / area
+                # clamp: the pixel passed the inside test, rounding must not push weights negative
+                wa = max(_edge(xs, ys, b, c, px, py) * inv_area, 0.0) / zs[a]
+                wb = max(_edge(xs, ys, c, a, px, py) * inv_area, 0.0) / zs[b]
+                wc = max(_edge(xs, ys, a, b, px, py) * inv_area, 0.0) / zs[c]
+                s = wa + wb + wc
+                z = 1.0 / s
+                dep[v, u] = z
+                msk[v, u] = True
+                wa *= z
+                wb *= z
+                wc *= z
+                if do_rgb:
+                    for k in range(3):
+                        val = wa * colors[a, k] + wb * colors[b, k] + wc * colors[c, k] + 0.5
+                        rgb_out[n, v, u, k] = np.uint8(min(max(val, 0.0), 255.0))
+                if do_unc:
+                    unc_out[n, v, u] = (wa * unc[a] + wb * unc[b] + wc * unc[c]) >= 0.5
+                if do_normals:
+                    if flat_normals:
+                        # object-frame face normal, rotated to the camera frame
+                        e1x = verts[b, 0] - verts[a, 0]; e1y = verts[b, 1] - verts[a, 1]; e1z = verts[b, 2] - verts[a, 2]
+                        e2x = verts[c, 0] - verts[a, 0]; e2y = verts[c, 1] - verts[a, 1]; e2z = verts[c, 2] - verts[a, 2]
+                        ox = e1y * e2z - e1z * e2y
+                        oy = e1z * e2x - e1x * e2z
+                        oz = e1x * e2y - e1y * e2x
+                        nx = r00 * ox + r01 * oy + r02 * oz
+                        ny = r10 * ox + r11 * oy + r12 * oz
+                        nz = r20 * ox + r21 * oy + r22 * oz
+                    else:
+                        ox = wa * vnormals[a, 0] + wb * vnormals[b, 0] + wc * vnormals[c, 0]
+                        oy = wa * vnormals[a, 1] + wb * vnormals[b, 1] + wc * vnormals[c, 1]
+                        oz = wa * vnormals[a, 2] + wb * vnormals[b, 2] + wc * vnormals[c, 2]
+                        nx = r00 * ox + r01 * oy + r02 * oz
+                        ny = r10 * ox + r11 * oy + r12 * oz
+                        nz = r20 * ox + r21 * oy + r22 * oz
+                        # the inside of a face seen from behind: its normal points the other way
+                        if area > 0.0:
+                            nx = -nx; ny = -ny; nz = -nz
+                    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+                    if flat_normals:
+                        ry = (py - cy) / fy
+                        rx = (px - cx - sk * ry) / fx
+                        if nx * rx + ny * ry + nz > 0.0:
+                            norm = -norm  # face the camera
+                    if norm != 0.0:
+                        nrm_out[n, v, u, 0] = nx / norm
+                        nrm_out[n, v, u, 1] = ny / norm
+                        nrm_out[n, v, u, 2] = nz / norm
+                    else:
+                        nrm_out[n, v, u, 0] = 0.0
+                        nrm_out[n, v, u, 1] = 0.0
+                        nrm_out[n, v, u, 2] = 0.0
+
+
+# ----------------------------------------------------------------------------------------------
+# the backend
+
+
+def _check_poses(poses: np.ndarray) -> np.ndarray:
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim == 2:
+        poses = poses[None]
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"poses: expected shape (N, 4, 4), got {poses.shape}")
+    if not np.all(np.isfinite(poses)):
+        raise ValueError("poses: contains non-finite values")
+    return poses
+
+
+class NumbaRasterizer:
+    """Batched CPU rasteriser (numba, one thread per pose). Implements :class:`Rasterizer`.
+
+    Args:
+        backface: "auto" (cull on closed consistently oriented meshes, else two-sided),
+            "cull" or "none"; see the module docstring.
+        normals: "smooth" (interpolated area-weighted vertex normals) or "flat" (face normals).
+        znear: faces with a vertex nearer than this (metres) are dropped.
+    """
+
+    def __init__(
+        self,
+        backface: Literal["auto", "cull", "none"] = "auto",
+        normals: Literal["smooth", "flat"] = "smooth",
+        znear: float = 1e-3,
+    ) -> None:
+        if backface not in ("auto", "cull", "none"):
+            raise ValueError(f"backface: expected 'auto', 'cull' or 'none', got {backface!r}")
+        if normals not in ("smooth", "flat"):
+            raise ValueError(f"normals: expected 'smooth' or 'flat', got {normals!r}")
+        if not znear > 0:
+            raise ValueError(f"znear: must be positive, got {znear}")
+        self.backface = backface
+        self.normals = normals
+        self.znear = float(znear)
+
+    def cull_sign(self, mesh: ObjectMesh) -> float:
+        """+1: cull clockwise-on-screen faces, -1: cull counter-clockwise ones, 0: two-sided."""
+        if self.backface == "none":
+            return 0.0
+        if self.backface == "cull":
+            return 1.0
+        return float(prepare_mesh(mesh).closed_sign)
+
+    def render(
+        self,
+        mesh: ObjectMesh,
+        K: np.ndarray,
+        poses: np.ndarray,
+        height: int,
+        width: int,
+        maps: tuple[str, ...] = ("rgb", "uncertainty", "normals"),
+    ) -> RenderOutput:
+        """Render ``mesh`` at every pose.
+
+        Args:
+            mesh: the model.
+            K: (3, 3) or (N, 3, 3) intrinsics of the output pixels (a crop's K for crops).
+            poses: (N, 4, 4) object-to-camera transforms ((4, 4) is taken as N = 1).
+            height, width: output size in pixels.
+            maps: optional maps to fill besides depth, mask and face ids: any of "rgb",
+                "uncertainty", "normals".
+
+        Returns:
+            :class:`RenderOutput` with (N, H, W[, 3]) arrays; maps not asked for are None.
+        """
+        if not isinstance(mesh, ObjectMesh):
+            raise TypeError(f"mesh: expected ObjectMesh, got {type(mesh).__name__}")
+        poses = _check_poses(poses)
+        n = len(poses)
+        K = check_intrinsics(K)
+        if K.ndim == 2:
+            K = np.array(np.broadcast_to(K, (n, 3, 3)))
+        if K.shape[0] != n:
+            raise ValueError(f"K: {K.shape[0]} intrinsics for {n} poses")
+        if abs(np.asarray(K[:, 1, 0])).max(initial=0) > 0 or np.any(K[:, 2] != (0.0, 0.0, 1.0)):
+            raise ValueError("K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+        height, width = int(height), int(width)
+        if height <= 0 or width <= 0:
+            raise ValueError(f"height, width: must be positive, got {height} x {width}")
+        unknown = set(maps) - set(MAPS)
+        if unknown:
+            raise ValueError(f"maps: unknown {sorted(unknown)} (known: {MAPS})")
+        prep = prepare_mesh(mesh)
+        cull = self.cull_sign(mesh)
+        do_rgb, do_unc, do_nrm = ("rgb" in maps), ("uncertainty" in maps), ("normals" in maps)
+
+        depth = np.empty((n, height, width), np.float32)
+        fid = np.empty((n, height, width), np.int32)
+        mask = np.empty((n, height, width), np.bool_)
+        rgb = np.empty((n, height, width, 3) if do_rgb else (1, 1, 1, 3), np.uint8)
+        unc = np.empty((n, height, width) if do_unc else (1, 1, 1), np.bool_)
+        nrm = np.empty((n, height, width, 3) if do_nrm else (1, 1, 1, 3), np.float32)
+        if n and len(prep.faces):
+            _render_kernel(
+                prep.vertices, prep.faces, prep.colors, prep.uncertainty, prep.vertex_normals,
+                np.ascontiguousarray(K), np.ascontiguousarray(poses[:, :3, :3]),
+                np.ascontiguousarray(poses[:, :3, 3]), height, width, cull, self.znear,
+                self.normals == "flat", do_rgb, do_unc, do_nrm,
+                depth, fid, mask, rgb, unc, nrm,
+            )
+        else:
+            depth[:] = 0
+            fid[:] = -1
+            mask[:] = False
+            rgb[:] = 0
+            unc[:] = False
+            nrm[:] = 0
+        return RenderOutput(
+            depth=depth, mask=mask, face_ids=fid,
+            rgb=rgb if do_rgb else None,
+            uncertainty=unc if do_unc else None,
+            normals=nrm if do_nrm else None,
+        )
