@@ -1,0 +1,32 @@
+"""Where the data lives: the bundled assets and the shared YCB scans.
+
+The shared folder sits beside the repository (``../shared``) on the team's machines and in CI;
+``UAPOSE_SHARED`` overrides it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+YCB_OBJECTS = ("003_cracker_box", "005_tomato_soup_can", "006_mustard_bottle", "035_power_drill")
+
+
+def shared_dir() -> Path:
+    """The shared folder (``$UAPOSE_SHARED`` or ``<repo>/../shared``)."""
+    return Path(os.environ.get("UAPOSE_SHARED", REPO_ROOT.parent / "shared"))
+
+
+def ycb_mesh(name: str) -> Path:
+    """Path of a shared YCB scan's OBJ, e.g. ``ycb_mesh("006_mustard_bottle")``; clear error if absent."""
+    path = shared_dir() / "assets" / "ycb" / name / f"{name}.obj"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"YCB scan {name!r} not found at {path} (set UAPOSE_SHARED to the folder holding assets/ycb)")
+    return path
+
+
+def demo_mesh() -> Path:
+    """The bundled mustard bottle (1024 px texture) used by ``uapose demo``."""
+    return REPO_ROOT / "assets" / "006_mustard_bottle" / "006_mustard_bottle.obj"
