@@ -1,0 +1,102 @@
+"""The memory pool P (paper section 3.3, "Memory Pool"; SPEC section 3).
+
+The first frame always joins and fixes the object frame. A later frame joins when
+
+- its rotational geodesic distance to the *last frame added* exceeds T_geo (viewpoint novelty), and
+- its seen IoU exceeds T_conf (the image-filtering strategy; off in the ``no_pool_filter`` ablation), and
+- the pool holds fewer than ``pool_max`` frames (a full pool keeps its frames).
+
+Each entry keeps the frame (RGB-D, mask, K) with its *estimated* pose, which is what a rebuild trains on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..se3 import geodesic_angle
+
+
+@dataclass
+class PoolEntry:
+    """One pooled frame."""
+
+    index: int
+    """Frame index in the sequence."""
+    frame: object
+    """A ``core.sequence.Frame`` whose ``pose`` is the estimated (4, 4) object-to-camera pose."""
+    seen_iou: float
+    """Seen IoU of the estimate when the frame joined."""
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.frame.pose  # type: ignore[attr-defined]
+
+
+def admission(pool_size: int, last_pose: np.ndarray | None, pose: np.ndarray, seen_iou: float, t_geo_deg: float,
+              t_conf: float, pool_max: int, use_filter: bool = True) -> tuple[bool, str]:
+    """Whether a frame joins the pool, and why (or why not).
+
+    Args:
+        pool_size: frames in the pool now.
+        last_pose: (4, 4) pose of the last frame added, None for an empty pool.
+        pose: (4, 4) estimated pose of the candidate.
+        seen_iou: its seen IoU (NaN fails the filter).
+        t_geo_deg, t_conf, pool_max: the thresholds T_geo (degrees), T_conf and the pool size limit.
+        use_filter: apply the T_conf filter (False: the ``no_pool_filter`` ablation).
+
+    Returns:
+        (joins, reason) with reason one of "first", "added", "full", "close_view", "low_confidence", "no_pose".
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4):
+        raise ValueError(f"pose: expected (4, 4), got {pose.shape}")
+    if not np.all(np.isfinite(pose)):
+        return False, "no_pose"
+    if last_pose is None or pool_size == 0:
+        return True, "first"
+    if pool_size >= pool_max:
+        return False, "full"
+    if math.degrees(float(geodesic_angle(last_pose, pose))) <= t_geo_deg:
+        return False, "close_view"
+    if use_filter and not (seen_iou > t_conf):  # written so that NaN fails
+        return False, "low_confidence"
+    return True, "added"
+
+
+class MemoryPool:
+    """The pool P: at most ``pool_max`` frames, admitted by :func:`admission`."""
+
+    def __init__(self, t_geo_deg: float = 10.0, t_conf: float = 0.5, pool_max: int = 30, use_filter: bool = True) -> None:
+        self.t_geo_deg = float(t_geo_deg)
+        self.t_conf = float(t_conf)
+        self.pool_max = int(pool_max)
+        self.use_filter = bool(use_filter)
+        self.entries: list[PoolEntry] = []
+        self.n_offered = 0
+        self.n_added = 0
+        """Frames added so far (a counter that the rebuild trigger compares against)."""
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    @property
+    def last(self) -> PoolEntry | None:
+        return self.entries[-1] if self.entries else None
+
+    def offer(self, index: int, frame, seen_iou: float) -> tuple[bool, str]:
+        """Offer a frame (its ``pose`` = the estimate); add it when :func:`admission` says so."""
+        self.n_offered += 1
+        last = self.last
+        joins, reason = admission(len(self.entries), None if last is None else last.pose, frame.pose, seen_iou,
+                                  self.t_geo_deg, self.t_conf, self.pool_max, self.use_filter)
+        if joins:
+            self.entries.append(PoolEntry(index=int(index), frame=frame, seen_iou=float(seen_iou)))
+            self.n_added += 1
+        return joins, reason
+
+    def poses(self) -> np.ndarray:
+        """(|P|, 4, 4) estimated poses in insertion order."""
+        return np.stack([e.pose for e in self.entries]) if self.entries else np.zeros((0, 4, 4))

@@ -1,0 +1,116 @@
+"""Settings of the UA-Pose online loop (SPEC sections 3-4; paper sections 3.3-3.4, supp. B).
+
+One flat dataclass, so that ``cli/_settings.py`` turns each field into a ``--flag``; the pose engine
+(:class:`~uapose.core.pose.PoseSettings`) and the model builder (``ModelSettings``) keep their own
+settings, passed beside this one. The defaults are the paper's: T_geo = 10 degrees, T_conf = 0.5,
+T_complete = 0.7, a pool of at most 30 frames. The paper does not give K (frames sampled for a
+rebuild); K = 12 here.
+
+Variant flags reproduce the rows of the paper's Tables 2 and 4:
+
+- ``baseline``: FoundationPose-style: the same pose engine, the initial model, no uncertainty filter
+  in pose selection, no memory pool, no completion.
+- ``no_completion``: uncertainty-aware pose estimation, the model is never rebuilt.
+- ``complete_every_insert``: rebuild each time a frame joins the pool, not on the seen-IoU trigger.
+- ``no_pool_filter``: frames join the pool on viewpoint novelty alone (no seen IoU > T_conf check).
+- ``geodesic_sampling``: BundleSDF-style rotation farthest-point sampling of the rebuild views
+  instead of uncertainty-aware sampling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+START_MODES = ("refs", "first_frame", "model")
+VARIANTS = ("full", "baseline", "no_completion", "complete_every_insert", "no_pool_filter", "geodesic_sampling")
+
+
+@dataclass
+class OnlineSettings:
+    """Memory pool, completion trigger, view sampling and start of :class:`OnlineRunner`."""
+
+    # ---- start (a single-image start, SPEC section 6, will add a mode here)
+    start: Literal["refs", "first_frame", "model"] = field(default="refs", metadata={
+        "help": "initial model: posed references SEQ/refs (paper), the first test frame's RGB-D, or a given mesh (--model-path)"})
+    model_path: str = field(default="", metadata={
+        "help": "mesh file for --start model (PLY with an 'uncertainty' vertex attribute keeps it; other files count as fully seen)"})
+
+    # ---- memory pool (paper: T_geo = 10 deg, T_conf = 0.5, at most 30 frames)
+    t_geo: float = field(default=10.0, metadata={
+        "help": "T_geo (degrees): a frame joins the pool only if its rotation differs from the last added frame's by more"})
+    t_conf: float = field(default=0.5, metadata={"help": "T_conf: a frame joins the pool only if its seen IoU exceeds this"})
+    pool_max: int = field(default=30, metadata={"help": "largest memory pool; a full pool accepts no new frame"})
+
+    # ---- completion (paper: T_complete = 0.7; K is not given in the paper)
+    t_complete: float = field(default=0.7, metadata={"help": "T_complete: rebuild the model when a frame's seen IoU falls below this"})
+    k_views: int = field(default=12, metadata={
+        "help": "K: pool frames used per rebuild (not given in the paper; 12 here)"})
+    min_new_frames: int = field(default=1, metadata={
+        "help": "rebuild only when at least this many frames joined the pool since the last build (a rebuild on unchanged views would give the same model; not in the paper)"})
+    sampling_size: int = field(default=128, metadata={
+        "help": "side (pixels) of the square crop around each pooled frame's mask that uncertainty-aware sampling renders to find the unseen surface that frame sees"})
+    background_rebuild: bool = field(default=False, metadata={
+        "help": "rebuild in a background thread while tracking goes on with the old model (the paper rebuilds synchronously)"})
+    save_rebuilds: bool = field(default=True, metadata={"help": "write every rebuilt model to RUN/model/rebuild_NNN.ply"})
+
+    # ---- variants (the paper's Table 2 / Table 4 rows)
+    baseline: bool = field(default=False, metadata={
+        "help": "FoundationPose-style baseline: initial model only, no uncertainty filter, no pool, no completion"})
+    no_completion: bool = field(default=False, metadata={"help": "ablation: never rebuild the model"})
+    complete_every_insert: bool = field(default=False, metadata={
+        "help": "ablation: rebuild on every pool insertion instead of the seen-IoU trigger"})
+    no_pool_filter: bool = field(default=False, metadata={"help": "ablation: no seen-IoU (T_conf) filter on pool insertion"})
+    geodesic_sampling: bool = field(default=False, metadata={
+        "help": "ablation: geodesic (BundleSDF-style) farthest-rotation view sampling instead of uncertainty-aware sampling"})
+
+    # ---- frames
+    max_frames: int = field(default=0, metadata={"help": "process at most this many frames (0 = all)"})
+
+    def __post_init__(self) -> None:
+        if self.start not in START_MODES:
+            raise ValueError(f"OnlineSettings.start: expected one of {START_MODES}, got {self.start!r}")
+        if self.start == "model" and not self.model_path:
+            raise ValueError("OnlineSettings.model_path: required with start='model'")
+        if self.pool_max < 1:
+            raise ValueError(f"OnlineSettings.pool_max: must be >= 1, got {self.pool_max}")
+        if self.k_views < 2:
+            raise ValueError(f"OnlineSettings.k_views: must be >= 2 (the first and the latest frame), got {self.k_views}")
+        if self.t_geo < 0:
+            raise ValueError(f"OnlineSettings.t_geo: must be >= 0 degrees, got {self.t_geo}")
+        if self.sampling_size < 8:
+            raise ValueError(f"OnlineSettings.sampling_size: must be >= 8 pixels, got {self.sampling_size}")
+        if self.min_new_frames < 0 or self.max_frames < 0:
+            raise ValueError("OnlineSettings.min_new_frames, max_frames: must be >= 0")
+
+    # ---- what the flags mean, in one place
+    @property
+    def variant(self) -> str:
+        """The Table 2/4 row these flags select ("full" when none is set); "custom" for a mix."""
+        on = [v for v in VARIANTS[1:] if getattr(self, v)]
+        return "full" if not on else on[0] if len(on) == 1 else "custom"
+
+    @property
+    def uses_pool(self) -> bool:
+        return not self.baseline
+
+    @property
+    def completes(self) -> bool:
+        return not (self.baseline or self.no_completion)
+
+    @property
+    def uncertainty_filter(self) -> bool:
+        """Whether pose selection drops hypotheses by uncertainty rate / seen IoU (T_u, T_s)."""
+        return not self.baseline
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def variant_settings(variant: str, **overrides) -> OnlineSettings:
+    """The :class:`OnlineSettings` of one Table 2/4 row (``"full"`` or a flag name), plus overrides."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+    flags = {} if variant == "full" else {variant: True}
+    return OnlineSettings(**{**flags, **overrides})
