@@ -52,7 +52,8 @@ UNCERTAIN_THRESHOLD = 0.5
 @dataclass
 class _Prepared:
     vertices: np.ndarray  # (V, 3) float64
-    faces: np.ndarray  # (F, 3) int32
+    faces: np.ndarray  # (F, 3) int32, reordered by normal direction (see _face_order)
+    face_index: np.ndarray  # (F,) int32 original index of each reordered face
     colors: np.ndarray  # (V, 3) float32
     uncertainty: np.ndarray  # (V,) float32
     vertex_normals: np.ndarray  # (V, 3) float64 unit (object frame)
@@ -124,15 +125,37 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.where(norm > 0, n / np.maximum(norm, 1e-300), 0.0)
 
 
+def _face_order(vertices: np.ndarray, faces: np.ndarray, bins: int = 4) -> np.ndarray:
+    """(F,) face order grouped by normal direction (cube-map cells, ``6 * bins**2`` of them).
+
+    Neighbouring faces in the loop then mostly agree on "back-facing" and "empty", which keeps
+    the rasteriser's skip branch predictable; the order does not change any output.
+    """
+    v = np.asarray(vertices, np.float64)
+    tri = v[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    axis = np.abs(n).argmax(1)
+    rows = np.arange(len(n))
+    major = n[rows, axis]
+    side = axis * 2 + (major < 0)
+    safe = np.where(major == 0, 1.0, np.abs(major))
+    other = np.stack([n[rows, (axis + 1) % 3], n[rows, (axis + 2) % 3]], 1) / safe[:, None]
+    cell = np.clip(((other + 1) / 2 * bins).astype(np.int64), 0, bins - 1)
+    key = (side * bins + cell[:, 0]) * bins + cell[:, 1]
+    return np.argsort(key, kind="stable")
+
+
 def prepare_mesh(mesh: ObjectMesh) -> _Prepared:
     """Per-mesh arrays the kernels use, cached by mesh content (a changed mesh is re-prepared)."""
     key = _mesh_key(mesh)
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
+    order = _face_order(mesh.vertices, mesh.faces) if len(mesh.faces) else np.zeros(0, np.int64)
     prepared = _Prepared(
         vertices=np.ascontiguousarray(mesh.vertices, np.float64),
-        faces=np.ascontiguousarray(mesh.faces, np.int32),
+        faces=np.ascontiguousarray(mesh.faces[order], np.int32),
+        face_index=np.ascontiguousarray(order, np.int32),
         colors=np.ascontiguousarray(mesh.colors, np.float32),
         uncertainty=np.ascontiguousarray(mesh.uncertainty, np.float32),
         vertex_normals=np.ascontiguousarray(_vertex_normals(mesh.vertices, mesh.faces)),
@@ -149,184 +172,192 @@ def prepare_mesh(mesh: ObjectMesh) -> _Prepared:
 
 
 @nb.njit(cache=True, inline="always")
-def _edge(xs, ys, i, j, px, py):
-    """Edge function of the directed edge i -> j at (px, py), evaluated in vertex-index order."""
+def _edge(P, i, j, px, py):
+    """Edge function of the directed edge i -> j at (px, py), evaluated in vertex-index order.
+
+    Evaluating a shared edge always from its lower-index vertex makes the two faces on either
+    side get exactly opposite values, so no pixel centre falls through the crack between them.
+    """
     if i < j:
-        return (xs[j] - xs[i]) * (py - ys[i]) - (ys[j] - ys[i]) * (px - xs[i])
-    return -((xs[i] - xs[j]) * (py - ys[j]) - (ys[i] - ys[j]) * (px - xs[j]))
+        return (P[j, 0] - P[i, 0]) * (py - P[i, 1]) - (P[j, 1] - P[i, 1]) * (px - P[i, 0])
+    return -((P[i, 0] - P[j, 0]) * (py - P[j, 1]) - (P[i, 1] - P[j, 1]) * (px - P[j, 0]))
 
 
-@nb.njit(parallel=True, cache=True, nogil=True)
-def _render_kernel(
-    verts, faces, colors, unc, vnormals, Ks, Rs, ts, height, width, cull, znear, flat_normals,
-    do_rgb, do_unc, do_normals,
+@nb.njit(cache=True, nogil=True)
+def _render_one(
+    n, verts, faces, face_index, colors, unc, vnormals, Ks, Rs, ts, height, width, cull, znear,
+    flat_normals, do_rgb, do_unc, do_normals,
     depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out,
 ):
-    n_pose = Rs.shape[0]
+    """Render pose ``n`` into slice ``n`` of the outputs (depth/rgb/unc/normals arrive zeroed)."""
     n_vert = verts.shape[0]
     n_face = faces.shape[0]
-    for n in nb.prange(n_pose):
-        fx = Ks[n, 0, 0]
-        sk = Ks[n, 0, 1]
-        cx = Ks[n, 0, 2]
-        fy = Ks[n, 1, 1]
-        cy = Ks[n, 1, 2]
-        r00 = Rs[n, 0, 0]; r01 = Rs[n, 0, 1]; r02 = Rs[n, 0, 2]
-        r10 = Rs[n, 1, 0]; r11 = Rs[n, 1, 1]; r12 = Rs[n, 1, 2]
-        r20 = Rs[n, 2, 0]; r21 = Rs[n, 2, 1]; r22 = Rs[n, 2, 2]
-        t0 = ts[n, 0]; t1 = ts[n, 1]; t2 = ts[n, 2]
+    fx = Ks[n, 0, 0]
+    sk = Ks[n, 0, 1]
+    cx = Ks[n, 0, 2]
+    fy = Ks[n, 1, 1]
+    cy = Ks[n, 1, 2]
+    r00 = Rs[n, 0, 0]; r01 = Rs[n, 0, 1]; r02 = Rs[n, 0, 2]
+    r10 = Rs[n, 1, 0]; r11 = Rs[n, 1, 1]; r12 = Rs[n, 1, 2]
+    r20 = Rs[n, 2, 0]; r21 = Rs[n, 2, 1]; r22 = Rs[n, 2, 2]
+    t0 = ts[n, 0]; t1 = ts[n, 1]; t2 = ts[n, 2]
 
-        # 1. vertices to camera and pixels
-        xs = np.empty(n_vert)
-        ys = np.empty(n_vert)
-        zs = np.empty(n_vert)
-        for i in range(n_vert):
-            X = r00 * verts[i, 0] + r01 * verts[i, 1] + r02 * verts[i, 2] + t0
-            Y = r10 * verts[i, 0] + r11 * verts[i, 1] + r12 * verts[i, 2] + t1
-            Z = r20 * verts[i, 0] + r21 * verts[i, 1] + r22 * verts[i, 2] + t2
-            zs[i] = Z
-            if Z > znear:
-                iz = 1.0 / Z
-                xs[i] = fx * X * iz + sk * Y * iz + cx
-                ys[i] = fy * Y * iz + cy
-            else:
-                xs[i] = 0.0
-                ys[i] = 0.0
+    # 1. vertices to pixels: P[i] = (x_pix, y_pix, 1/z, z); 1/z = -1 marks "nearer than znear"
+    P = np.empty((n_vert, 4))
+    for i in range(n_vert):
+        X = r00 * verts[i, 0] + r01 * verts[i, 1] + r02 * verts[i, 2] + t0
+        Y = r10 * verts[i, 0] + r11 * verts[i, 1] + r12 * verts[i, 2] + t1
+        Z = r20 * verts[i, 0] + r21 * verts[i, 1] + r22 * verts[i, 2] + t2
+        if Z > znear:
+            iz = 1.0 / Z
+            P[i, 0] = (fx * X + sk * Y) * iz + cx
+            P[i, 1] = fy * Y * iz + cy
+            P[i, 2] = iz
+        else:
+            P[i, 0] = 0.0
+            P[i, 1] = 0.0
+            P[i, 2] = -1.0
+        P[i, 3] = Z
 
-        # 2. visibility: 1/z buffer and face ids
-        izb = np.zeros((height, width), np.float32)
-        fid = fid_out[n]
-        for v in range(height):
-            for u in range(width):
+    # 2. visibility into thread-local (cache-warm) buffers: 1/z and the (reordered) face id
+    izb = np.zeros((height, width), np.float32)
+    fidl = np.full((height, width), -1, np.int32)
+    wmax = float(width - 1)
+    hmax = float(height - 1)
+    umin = width
+    umax = -1
+    vmin = height
+    vmax = -1
+    for f in range(n_face):
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        xa = P[a, 0]; ya = P[a, 1]; iza = P[a, 2]
+        xb = P[b, 0]; yb = P[b, 1]; izb_ = P[b, 2]
+        xc = P[c, 0]; yc = P[c, 1]; izc = P[c, 2]
+        area = (xb - xa) * (yc - ya) - (yb - ya) * (xc - xa)
+        # culled first: faces are grouped by normal, so this branch is well predicted
+        if area * cull > 0.0:
+            continue
+        xlo = max(np.ceil(min(xa, min(xb, xc))), 0.0)
+        xhi = min(np.floor(max(xa, max(xb, xc))), wmax)
+        ylo = max(np.ceil(min(ya, min(yb, yc))), 0.0)
+        yhi = min(np.floor(max(ya, max(yb, yc))), hmax)
+        # one branch for every other reason to skip (near plane, degenerate, no pixel centre)
+        if (iza < 0.0) | (izb_ < 0.0) | (izc < 0.0) | (area == 0.0) | (xlo > xhi) | (ylo > yhi):
+            continue
+        inv_area = 1.0 / area
+        u0 = int(xlo)
+        u1 = int(xhi)
+        v0 = int(ylo)
+        v1 = int(yhi)
+        umin = min(umin, u0)
+        umax = max(umax, u1)
+        vmin = min(vmin, v0)
+        vmax = max(vmax, v1)
+        for v in range(v0, v1 + 1):
+            py = float(v)
+            for u in range(u0, u1 + 1):
+                px = float(u)
+                wa = _edge(P, b, c, px, py) * inv_area
+                wb = _edge(P, c, a, px, py) * inv_area
+                wc = _edge(P, a, b, px, py) * inv_area
+                if (wa < 0.0) | (wb < 0.0) | (wc < 0.0):
+                    continue
+                iz = wa * iza + wb * izb_ + wc * izc
+                if iz > izb[v, u]:
+                    izb[v, u] = iz
+                    fidl[v, u] = f
+
+    # 3. resolve: face ids everywhere; depth, mask and the optional maps of the winning face on
+    # covered pixels only (the other outputs arrive zeroed)
+    fid = fid_out[n]
+    dep = depth_out[n]
+    msk = mask_out[n]
+    for v in range(height):
+        if v < vmin or v > vmax:
+            fid[v, :] = -1
+            continue
+        py = float(v)
+        for u in range(width):
+            f = fidl[v, u]
+            if f < 0:
                 fid[v, u] = -1
-        for f in range(n_face):
+                continue
+            fid[v, u] = face_index[f]
+            px = float(u)
             a = faces[f, 0]
             b = faces[f, 1]
             c = faces[f, 2]
-            za = zs[a]
-            zb = zs[b]
-            zc = zs[c]
-            if za <= znear or zb <= znear or zc <= znear:
-                continue
-            xa = xs[a]; ya = ys[a]
-            xb = xs[b]; yb = ys[b]
-            xc = xs[c]; yc = ys[c]
-            area = (xb - xa) * (yc - ya) - (yb - ya) * (xc - xa)
-            if area == 0.0 or area * cull > 0.0:
-                continue
-            u0 = int(np.ceil(min(xa, min(xb, xc))))
-            u1 = int(np.floor(max(xa, max(xb, xc))))
-            if u0 > u1 or u1 < 0 or u0 >= width:
-                continue
-            v0 = int(np.ceil(min(ya, min(yb, yc))))
-            v1 = int(np.floor(max(ya, max(yb, yc))))
-            if v0 > v1 or v1 < 0 or v0 >= height:
-                continue
-            u0 = max(u0, 0)
-            v0 = max(v0, 0)
-            u1 = min(u1, width - 1)
-            v1 = min(v1, height - 1)
+            area = (P[b, 0] - P[a, 0]) * (P[c, 1] - P[a, 1]) - (P[b, 1] - P[a, 1]) * (P[c, 0] - P[a, 0])
             inv_area = 1.0 / area
-            iza = 1.0 / za
-            izb_ = 1.0 / zb
-            izc = 1.0 / zc
-            for v in range(v0, v1 + 1):
-                py = float(v)
-                for u in range(u0, u1 + 1):
-                    px = float(u)
-                    wa = _edge(xs, ys, b, c, px, py) * inv_area
-                    if wa < 0.0:
-                        continue
-                    wb = _edge(xs, ys, c, a, px, py) * inv_area
-                    if wb < 0.0:
-                        continue
-                    wc = _edge(xs, ys, a, b, px, py) * inv_area
-                    if wc < 0.0:
-                        continue
-                    iz = wa * iza + wb * izb_ + wc * izc
-                    if iz > izb[v, u]:
-                        izb[v, u] = iz
-                        fid[v, u] = f
+            # clamp: the pixel passed the inside test, rounding must not push weights negative
+            wa = max(_edge(P, b, c, px, py) * inv_area, 0.0) * P[a, 2]
+            wb = max(_edge(P, c, a, px, py) * inv_area, 0.0) * P[b, 2]
+            wc = max(_edge(P, a, b, px, py) * inv_area, 0.0) * P[c, 2]
+            z = 1.0 / (wa + wb + wc)
+            dep[v, u] = z
+            msk[v, u] = True
+            wa *= z
+            wb *= z
+            wc *= z
+            if do_rgb:
+                for k in range(3):
+                    val = wa * colors[a, k] + wb * colors[b, k] + wc * colors[c, k] + 0.5
+                    rgb_out[n, v, u, k] = np.uint8(min(max(val, 0.0), 255.0))
+            if do_unc:
+                unc_out[n, v, u] = (wa * unc[a] + wb * unc[b] + wc * unc[c]) >= 0.5
+            if do_normals:
+                if flat_normals:
+                    # object-frame face normal, rotated to the camera frame
+                    e1x = verts[b, 0] - verts[a, 0]; e1y = verts[b, 1] - verts[a, 1]; e1z = verts[b, 2] - verts[a, 2]
+                    e2x = verts[c, 0] - verts[a, 0]; e2y = verts[c, 1] - verts[a, 1]; e2z = verts[c, 2] - verts[a, 2]
+                    ox = e1y * e2z - e1z * e2y
+                    oy = e1z * e2x - e1x * e2z
+                    oz = e1x * e2y - e1y * e2x
+                else:
+                    ox = wa * vnormals[a, 0] + wb * vnormals[b, 0] + wc * vnormals[c, 0]
+                    oy = wa * vnormals[a, 1] + wb * vnormals[b, 1] + wc * vnormals[c, 1]
+                    oz = wa * vnormals[a, 2] + wb * vnormals[b, 2] + wc * vnormals[c, 2]
+                nx = r00 * ox + r01 * oy + r02 * oz
+                ny = r10 * ox + r11 * oy + r12 * oz
+                nz = r20 * ox + r21 * oy + r22 * oz
+                norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+                if flat_normals:
+                    ry = (py - cy) / fy
+                    rx = (px - cx - sk * ry) / fx
+                    if nx * rx + ny * ry + nz > 0.0:
+                        norm = -norm  # face the camera
+                elif area > 0.0:
+                    norm = -norm  # the inside of a face seen from behind: flip its normal
+                if norm != 0.0:
+                    nrm_out[n, v, u, 0] = nx / norm
+                    nrm_out[n, v, u, 1] = ny / norm
+                    nrm_out[n, v, u, 2] = nz / norm
 
-        # 3. resolve: depth, mask and the optional maps of the winning face
-        dep = depth_out[n]
-        msk = mask_out[n]
-        for v in range(height):
-            py = float(v)
-            for u in range(width):
-                f = fid[v, u]
-                if f < 0:
-                    dep[v, u] = 0.0
-                    msk[v, u] = False
-                    if do_rgb:
-                        rgb_out[n, v, u, 0] = 0
-                        rgb_out[n, v, u, 1] = 0
-                        rgb_out[n, v, u, 2] = 0
-                    if do_unc:
-                        unc_out[n, v, u] = False
-                    if do_normals:
-                        nrm_out[n, v, u, 0] = 0.0
-                        nrm_out[n, v, u, 1] = 0.0
-                        nrm_out[n, v, u, 2] = 0.0
-                    continue
-                px = float(u)
-                a = faces[f, 0]
-                b = faces[f, 1]
-                c = faces[f, 2]
-                area = (xs[b] - xs[a]) * (ys[c] - ys[a]) - (ys[b] - ys[a]) * (xs[c] - xs[a])
-                inv_area = 1.0 / area
-                # clamp: the pixel passed the inside test, rounding must not push weights negative
-                wa = max(_edge(xs, ys, b, c, px, py) * inv_area, 0.0) / zs[a]
-                wb = max(_edge(xs, ys, c, a, px, py) * inv_area, 0.0) / zs[b]
-                wc = max(_edge(xs, ys, a, b, px, py) * inv_area, 0.0) / zs[c]
-                s = wa + wb + wc
-                z = 1.0 / s
-                dep[v, u] = z
-                msk[v, u] = True
-                wa *= z
-                wb *= z
-                wc *= z
-                if do_rgb:
-                    for k in range(3):
-                        val = wa * colors[a, k] + wb * colors[b, k] + wc * colors[c, k] + 0.5
-                        rgb_out[n, v, u, k] = np.uint8(min(max(val, 0.0), 255.0))
-                if do_unc:
-                    unc_out[n, v, u] = (wa * unc[a] + wb * unc[b] + wc * unc[c]) >= 0.5
-                if do_normals:
-                    if flat_normals:
-                        # object-frame face normal, rotated to the camera frame
-                        e1x = verts[b, 0] - verts[a, 0]; e1y = verts[b, 1] - verts[a, 1]; e1z = verts[b, 2] - verts[a, 2]
-                        e2x = verts[c, 0] - verts[a, 0]; e2y = verts[c, 1] - verts[a, 1]; e2z = verts[c, 2] - verts[a, 2]
-                        ox = e1y * e2z - e1z * e2y
-                        oy = e1z * e2x - e1x * e2z
-                        oz = e1x * e2y - e1y * e2x
-                        nx = r00 * ox + r01 * oy + r02 * oz
-                        ny = r10 * ox + r11 * oy + r12 * oz
-                        nz = r20 * ox + r21 * oy + r22 * oz
-                    else:
-                        ox = wa * vnormals[a, 0] + wb * vnormals[b, 0] + wc * vnormals[c, 0]
-                        oy = wa * vnormals[a, 1] + wb * vnormals[b, 1] + wc * vnormals[c, 1]
-                        oz = wa * vnormals[a, 2] + wb * vnormals[b, 2] + wc * vnormals[c, 2]
-                        nx = r00 * ox + r01 * oy + r02 * oz
-                        ny = r10 * ox + r11 * oy + r12 * oz
-                        nz = r20 * ox + r21 * oy + r22 * oz
-                        # the inside of a face seen from behind: its normal points the other way
-                        if area > 0.0:
-                            nx = -nx; ny = -ny; nz = -nz
-                    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-                    if flat_normals:
-                        ry = (py - cy) / fy
-                        rx = (px - cx - sk * ry) / fx
-                        if nx * rx + ny * ry + nz > 0.0:
-                            norm = -norm  # face the camera
-                    if norm != 0.0:
-                        nrm_out[n, v, u, 0] = nx / norm
-                        nrm_out[n, v, u, 1] = ny / norm
-                        nrm_out[n, v, u, 2] = nz / norm
-                    else:
-                        nrm_out[n, v, u, 0] = 0.0
-                        nrm_out[n, v, u, 1] = 0.0
-                        nrm_out[n, v, u, 2] = 0.0
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _render_parallel(
+    verts, faces, face_index, colors, unc, vnormals, Ks, Rs, ts, height, width, cull, znear,
+    flat_normals, do_rgb, do_unc, do_normals,
+    depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out,
+):
+    for n in nb.prange(Rs.shape[0]):
+        _render_one(n, verts, faces, face_index, colors, unc, vnormals, Ks, Rs, ts, height, width, cull,
+                    znear, flat_normals, do_rgb, do_unc, do_normals,
+                    depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out)
+
+
+@nb.njit(cache=True, nogil=True)
+def _render_serial(
+    verts, faces, face_index, colors, unc, vnormals, Ks, Rs, ts, height, width, cull, znear,
+    flat_normals, do_rgb, do_unc, do_normals,
+    depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out,
+):
+    for n in range(Rs.shape[0]):
+        _render_one(n, verts, faces, face_index, colors, unc, vnormals, Ks, Rs, ts, height, width, cull,
+                    znear, flat_normals, do_rgb, do_unc, do_normals,
+                    depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -421,27 +452,25 @@ class NumbaRasterizer:
         cull = self.cull_sign(mesh)
         do_rgb, do_unc, do_nrm = ("rgb" in maps), ("uncertainty" in maps), ("normals" in maps)
 
-        depth = np.empty((n, height, width), np.float32)
+        # zeroed outputs (lazily zeroed pages): the kernel writes covered pixels only
+        depth = np.zeros((n, height, width), np.float32)
         fid = np.empty((n, height, width), np.int32)
-        mask = np.empty((n, height, width), np.bool_)
-        rgb = np.empty((n, height, width, 3) if do_rgb else (1, 1, 1, 3), np.uint8)
-        unc = np.empty((n, height, width) if do_unc else (1, 1, 1), np.bool_)
-        nrm = np.empty((n, height, width, 3) if do_nrm else (1, 1, 1, 3), np.float32)
+        mask = np.zeros((n, height, width), np.bool_)
+        rgb = np.zeros((n, height, width, 3) if do_rgb else (1, 1, 1, 3), np.uint8)
+        unc = np.zeros((n, height, width) if do_unc else (1, 1, 1), np.bool_)
+        nrm = np.zeros((n, height, width, 3) if do_nrm else (1, 1, 1, 3), np.float32)
         if n and len(prep.faces):
-            _render_kernel(
-                prep.vertices, prep.faces, prep.colors, prep.uncertainty, prep.vertex_normals,
-                np.ascontiguousarray(K), np.ascontiguousarray(poses[:, :3, :3]),
+            # one pose gains nothing from the thread pool (and pays its wake-up)
+            kernel = _render_parallel if n > 1 else _render_serial
+            kernel(
+                prep.vertices, prep.faces, prep.face_index, prep.colors, prep.uncertainty,
+                prep.vertex_normals, np.ascontiguousarray(K), np.ascontiguousarray(poses[:, :3, :3]),
                 np.ascontiguousarray(poses[:, :3, 3]), height, width, cull, self.znear,
                 self.normals == "flat", do_rgb, do_unc, do_nrm,
                 depth, fid, mask, rgb, unc, nrm,
             )
         else:
-            depth[:] = 0
             fid[:] = -1
-            mask[:] = False
-            rgb[:] = 0
-            unc[:] = False
-            nrm[:] = 0
         return RenderOutput(
             depth=depth, mask=mask, face_ids=fid,
             rgb=rgb if do_rgb else None,
