@@ -14,8 +14,11 @@ Intrinsics (``sensor_fit = 'HORIZONTAL'``, pixel centres on integers)::
 (from Blender's view-plane computation: with a horizontal fit one image row spans
 pixel_aspect_y / pixel_aspect_x view-plane units, and the shift is a fraction of W units).
 
-Blender stores these as float32, so a round trip returns K to float32 precision (exactly for
-values that float32 represents, such as 600.0 or 319.5).
+Blender stores these as float32. For an exact round trip :func:`set_camera_intrinsics` also
+keeps K in float64 as a custom property of the camera data (``uapose_K``);
+:func:`camera_intrinsics` returns that copy while Blender's own parameters still agree with it
+(to 1e-3 px, float32 precision) and otherwise (someone changed the lens or the resolution) reads
+K from Blender's parameters alone.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ BLENDER_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 """(4, 4) change of camera axes OpenCV -> Blender (and back: it is its own inverse)."""
 
 SENSOR_WIDTH_MM = 36.0
+_K_PROPERTY = "uapose_K"
+_AGREE_PX = 1e-3
 
 
 def _matrix(a: np.ndarray):
@@ -76,6 +81,7 @@ def set_camera_intrinsics(scene, camera_object, K: np.ndarray, width: int, heigh
         render.pixel_aspect_x, render.pixel_aspect_y = fy / fx, 1.0
     else:
         render.pixel_aspect_x, render.pixel_aspect_y = 1.0, fx / fy
+    cam[_K_PROPERTY] = [float(fx), float(fy), float(cx), float(cy), float(W), float(H)]
 
 
 def camera_intrinsics(scene, camera_object) -> tuple[np.ndarray, int, int]:
@@ -107,6 +113,12 @@ def camera_intrinsics(scene, camera_object) -> tuple[np.ndarray, int, int]:
         cx = (W - 1) / 2.0 - float(cam.shift_x) * H / aspect
         cy = (H - 1) / 2.0 + float(cam.shift_y) * H
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    stored = cam.get(_K_PROPERTY)
+    if stored is not None and len(stored) == 6:
+        sfx, sfy, scx, scy, sw, sh = (float(x) for x in stored)
+        Ks = np.array([[sfx, 0.0, scx], [0.0, sfy, scy], [0.0, 0.0, 1.0]])
+        if (int(sw), int(sh)) == (W, H) and np.abs(Ks - K).max() < _AGREE_PX:
+            return Ks, W, H
     return K, W, H
 
 

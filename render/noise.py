@@ -1,0 +1,116 @@
+"""Depth sensor noise for synthetic frames: a structured-light (Kinect v1-like) model.
+
+Applied to exact planar depth, in this order (parameters in :class:`KinectNoise`, all written to
+``meta.json``):
+
+1. **lateral noise**: each pixel reads the depth of a neighbour displaced by N(0, sigma_lateral)
+   pixels (nearest neighbour), which frays depth edges;
+2. **missing readings at depth edges**: where the clean depth jumps by more than
+   ``edge_jump`` within a 3 x 3 neighbourhood, a reading is dropped with probability ``edge_drop``;
+3. **missing readings at grazing angles**: where the surface normal (from the clean depth's
+   gradient) is more than ``grazing_deg`` away from the viewing ray;
+4. **axial noise**: Gaussian, sigma(z) = sigma_0 + sigma_2 (z - z_0)^2 (Nguyen, Izadi and
+   Lovell, 3DIMPVT 2012: 1.2 mm + 1.9 mm/m^2 (z - 0.4 m)^2);
+5. **quantisation** in disparity: d = f b / z rounded to 1/``subpixel`` pixel (f = fx, baseline
+   b), then z = f b / d;
+6. **holes**: a Poisson number (mean ``holes``) of elliptic blobs of missing readings, radii up to
+   ``hole_radius`` pixels at 640 pixels width (scaled with the width);
+7. readings outside [``min_range``, ``max_range``] are dropped.
+
+``none`` leaves the depth exact (the files then hold it rounded to whole millimetres).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class KinectNoise:
+    """Parameters of the Kinect-like depth noise (see the module docstring for the model)."""
+
+    sigma_0: float = 0.0012
+    sigma_2: float = 0.0019
+    z_0: float = 0.4
+    sigma_lateral: float = 0.5
+    edge_jump: float = 0.02
+    edge_drop: float = 0.7
+    grazing_deg: float = 78.0
+    baseline: float = 0.075
+    subpixel: float = 8.0
+    holes: float = 2.0
+    hole_radius: float = 6.0
+    min_range: float = 0.2
+    max_range: float = 5.0
+
+    def to_dict(self) -> dict:
+        return {"model": "kinect", **dataclasses.asdict(self)}
+
+
+def _normal_angle(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W) angle (degrees) between the depth map's surface normal and the viewing ray."""
+    h, w = depth.shape
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    P = np.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth], -1)
+    du = np.zeros_like(P)
+    dv = np.zeros_like(P)
+    du[:, 1:-1] = (P[:, 2:] - P[:, :-2]) / 2
+    dv[1:-1] = (P[2:] - P[:-2]) / 2
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=-1)
+    ray = P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-12)
+    cos = np.abs(np.einsum("hwc,hwc->hw", n, ray)) / np.maximum(norm, 1e-20)
+    return np.where(norm > 0, np.rad2deg(np.arccos(np.clip(cos, 0, 1))), 0.0)
+
+
+def apply_kinect_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator,
+                       params: KinectNoise = KinectNoise()) -> np.ndarray:
+    """Noisy copy of ``depth`` (H, W) float32 metres (0 = no reading); ``K`` (3, 3).
+
+    Deterministic for a given ``rng`` state.
+    """
+    import cv2
+
+    d = np.asarray(depth, np.float32)
+    if d.ndim != 2:
+        raise ValueError(f"depth: expected (H, W), got {d.shape}")
+    h, w = d.shape
+    valid = d > 0
+    # 1. lateral noise: read a jittered neighbour (nearest).
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    mx = u + rng.normal(0, params.sigma_lateral, (h, w)).astype(np.float32)
+    my = v + rng.normal(0, params.sigma_lateral, (h, w)).astype(np.float32)
+    out = cv2.remap(d, np.rint(mx), np.rint(my), cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    # 2. depth edges (on the clean depth; background counts as far away).
+    far = np.where(valid, d, np.float32(params.max_range * 2))
+    kernel = np.ones((3, 3), np.uint8)
+    jump = cv2.dilate(far, kernel) - cv2.erode(far, kernel)
+    edge = jump > params.edge_jump
+    drop = edge & (rng.random((h, w)) < params.edge_drop)
+    # 3. grazing angles.
+    drop |= valid & (_normal_angle(np.where(valid, d, 0.0).astype(np.float64), K) > params.grazing_deg) & ~edge
+    # 4. axial noise.
+    z = out.astype(np.float64)
+    sigma = params.sigma_0 + params.sigma_2 * (z - params.z_0) ** 2
+    z = z + rng.normal(0, 1, (h, w)) * sigma
+    # 5. disparity quantisation.
+    fb = K[0, 0] * params.baseline
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disp = np.round(fb / z * params.subpixel) / params.subpixel
+        z = np.where(disp > 0, fb / disp, 0.0)
+    # 6. holes.
+    holes = np.zeros((h, w), np.uint8)
+    scale = w / 640.0
+    for _ in range(rng.poisson(params.holes)):
+        cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+        ax = rng.uniform(1.0, params.hole_radius) * scale
+        ay = rng.uniform(1.0, params.hole_radius) * scale
+        cv2.ellipse(holes, (int(cx), int(cy)), (max(1, int(round(ax))), max(1, int(round(ay)))),
+                    float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    drop |= holes > 0
+    # 7. range.
+    keep = (out > 0) & ~drop & (z >= params.min_range) & (z <= params.max_range) & np.isfinite(z)
+    return np.where(keep, z, 0.0).astype(np.float32)

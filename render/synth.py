@@ -1,0 +1,309 @@
+"""Synthetic RGB-D test sequences with posed references (SPEC section 8), rendered with Blender.
+
+``synthesize(SynthSettings(...))`` builds a table scene with the object (a real textured scan),
+optional distractors (other scans) and a gripper-like (``robot``) or hand-like (``hand``)
+occluder attached to the object, moves object or camera along a trajectory of :mod:`.motion`,
+and writes, frame by frame: ``rgb/``, ``depth/`` (Kinect-like noise unless ``noise = none``),
+``masks/`` (visible object pixels only, occluders removed), ``annotated_poses/`` (ground truth),
+``cam_K.txt``, ``refs/`` (posed references from a narrow range of viewpoints around frame 0's
+viewpoint, occluders hidden, poses in the ground-truth object frame), ``model/`` (the mesh and
+its attribution) and ``meta.json``. The same settings and seed give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from ..core.se3 import look_at_rotation, make_transform, so3_exp
+from ..core.sequence import Frame, write_frame, write_K
+from .assets import TexturedMesh, load_textured_mesh
+from .motion import MOTIONS, Trajectory, rotation_travel
+from .noise import KinectNoise, apply_kinect_noise
+from .passes import render_passes
+from .props import gripper, hand, table
+from .scene import RenderScene
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_MESH = PACKAGE_ROOT / "assets" / "006_mustard_bottle" / "006_mustard_bottle.obj"
+SHARED_YCB = PACKAGE_ROOT.parent / "shared" / "assets" / "ycb"
+
+ID_OBJECT, ID_TABLE, ID_OCCLUDER, ID_DISTRACTOR0 = 1, 2, 3, 4
+
+
+@dataclass
+class SynthSettings:
+    """Settings of ``uapose synth`` (one field, one command-line option)."""
+
+    out: str = field(default="seq", metadata={"help": "output sequence folder (SPEC section 8 layout)"})
+    mesh: str = field(default=str(DEFAULT_MESH), metadata={"help": "object mesh (OBJ+MTL+texture, PLY, GLB) in metres"})
+    frames: int = field(default=120, metadata={"help": "number of test frames"})
+    motion: Literal["robot", "hand", "static"] = field(
+        default="robot", metadata={"help": "robot: held object turning >= 180 deg; hand: fast, hand-occluded; static: moving camera"})
+    refs: int = field(default=2, metadata={"help": "posed reference views around frame 0's viewpoint (0 = none)"})
+    ref_spread: float = field(default=20.0, metadata={"help": "angle (deg) between frame 0's viewpoint and each reference's"})
+    seed: int = field(default=0, metadata={"help": "random seed (same settings + seed = byte-identical files)"})
+    engine: Literal["workbench", "cycles", "eevee"] = field(
+        default="workbench", metadata={"help": "RGB engine; depth and masks always come from exact Workbench passes"})
+    samples: int = field(default=16, metadata={"help": "render samples for cycles / eevee"})
+    width: int = field(default=640, metadata={"help": "image width in pixels"})
+    height: int = field(default=480, metadata={"help": "image height in pixels"})
+    fx: float = field(default=0.0, metadata={"help": "focal length in pixels (fx = fy); 0 = 0.96 * width"})
+    distractors: int = field(default=3, metadata={"help": "other scans placed on the table for clutter"})
+    distractor_meshes: list[str] = field(
+        default_factory=list, metadata={"help": "meshes for distractors (default: the other YCB scans found beside the object or in ../shared/assets/ycb)"})
+    occluder: bool = field(default=True, metadata={"help": "gripper (robot) or hand (hand) attached to the object"})
+    table: bool = field(default=True, metadata={"help": "table plane under the scene"})
+    turn: float = field(default=270.0, metadata={"help": "robot: total rotation over the sequence (deg); hand: mean deg per frame = turn / 60"})
+    noise: Literal["kinect", "none"] = field(default="kinect", metadata={"help": "depth noise model (parameters go to meta.json)"})
+    light_jitter: float = field(default=0.2, metadata={"help": "lighting variation: light rotation (rad) and relative strength range"})
+    max_texture: int = field(default=1024, metadata={"help": "downscale textures to this side once (0 = full 4096 px)"})
+    quiet: bool = field(default=False, metadata={"help": "no progress output"})
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def intrinsics(settings: SynthSettings) -> np.ndarray:
+    f = settings.fx if settings.fx > 0 else 0.96 * settings.width
+    return np.array([[f, 0.0, (settings.width - 1) / 2.0], [0.0, f, (settings.height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def find_distractor_meshes(mesh_path: Path) -> list[Path]:
+    """Other scans beside the object's folder (``<collection>/<name>/<name>.obj``), else the
+    shared YCB folder; never the object itself."""
+    own = mesh_path.resolve()
+    found: list[Path] = []
+    for root in (mesh_path.resolve().parent.parent, SHARED_YCB):
+        if root.is_dir():
+            for p in sorted(root.glob("*/*.obj")):
+                if p.resolve() != own and p.stem != mesh_path.stem and p.stem not in {q.stem for q in found}:
+                    found.append(p)
+        if found:
+            break
+    return found
+
+
+def reference_poses(T0: np.ndarray, center: np.ndarray, n: int, spread_deg: float) -> np.ndarray:
+    """(n, 4, 4) object-to-camera poses of references around frame 0's viewpoint.
+
+    The camera centres lie on a cone of half-angle ``spread_deg`` about frame 0's viewing
+    direction (seen from the object centre), at frame 0's distance, evenly spaced in angle
+    around it starting sideways; each looks at the object centre with frame 0's image-up.
+    """
+    R0, t0 = T0[:3, :3], T0[:3, 3]
+    c0 = -R0.T @ t0 - center  # frame 0's camera centre relative to the object centre
+    dist = np.linalg.norm(c0)
+    d0 = c0 / dist
+    up = R0.T @ np.array([0.0, -1.0, 0.0])  # image up of frame 0 in the object frame
+    side = np.cross(up, d0)
+    side /= np.linalg.norm(side)
+    up_o = np.cross(d0, side)
+    a = np.deg2rad(spread_deg)
+    poses = []
+    for i in range(n):
+        phi = 2 * np.pi * i / max(n, 1)
+        axis = np.cos(phi) * up_o + np.sin(phi) * side  # rotating about it moves the view sideways first
+        c = so3_exp(axis * a) @ d0 * dist
+        R = look_at_rotation(c[None], up=up)[0]
+        # The camera sits at center + c and looks at the centre: x_cam = R (x - center - c).
+        poses.append(make_transform(R, -R @ (c + center)))
+    return np.stack(poses) if poses else np.zeros((0, 4, 4))
+
+
+def _attribution(mesh_path: Path) -> str:
+    """Provenance/attribution paragraphs of the README beside the mesh's collection, if any."""
+    for readme in (mesh_path.parent / "README.md", mesh_path.parent.parent / "README.md"):
+        if readme.is_file():
+            text = readme.read_text()
+            keep = [p for p in text.split("\n\n") if any(k in p for k in ("Attribution", "Provenance", "CC BY", "licen"))]
+            return "\n\n".join(keep or [text]).strip() + "\n"
+    return ""
+
+
+def copy_model(mesh_path: Path, dest: Path) -> Path:
+    """Copy the mesh and, for OBJ, its MTL and textures into ``dest``; add ATTRIBUTION.txt."""
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(mesh_path, dest / mesh_path.name)
+    if mesh_path.suffix.lower() == ".obj":
+        for line in mesh_path.read_text(errors="replace").splitlines():
+            if line.startswith("mtllib"):
+                mtl = mesh_path.parent / line.split(maxsplit=1)[1].strip()
+                if mtl.is_file():
+                    shutil.copyfile(mtl, dest / mtl.name)
+                    for mline in mtl.read_text(errors="replace").splitlines():
+                        parts = mline.split()
+                        if parts and parts[0].lower().startswith("map_") and len(parts) > 1:
+                            tex = mesh_path.parent / parts[-1]
+                            if tex.is_file():
+                                shutil.copyfile(tex, dest / tex.name)
+    text = _attribution(mesh_path)
+    if text:
+        (dest / "ATTRIBUTION.txt").write_text(text)
+    return dest / mesh_path.name
+
+
+def _place_distractors(rng: np.random.Generator, meshes: list[TexturedMesh], keep_out: np.ndarray,
+                       keep_out_r: float, region: tuple[float, float, float, float]) -> list[np.ndarray]:
+    """Upright world poses on the table (z = 0), random yaw, no overlap with each other or with
+    the disc ``keep_out`` (2,) of radius ``keep_out_r``; ``region`` = (x0, x1, y0, y1)."""
+    placed: list[tuple[np.ndarray, float]] = [(keep_out, keep_out_r)]
+    poses = []
+    for m in meshes:
+        r = 0.5 * float(np.linalg.norm(m.extent[:2]))
+        for _ in range(200):
+            xy = np.array([rng.uniform(region[0], region[1]), rng.uniform(region[2], region[3])])
+            if all(np.linalg.norm(xy - q) > r + rq + 0.01 for q, rq in placed):
+                break
+        placed.append((xy, r))
+        R = so3_exp(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
+        c = R @ m.center
+        poses.append(make_transform(R, np.array([xy[0] - c[0], xy[1] - c[1], -float(m.vertices[:, 2].min())])))
+    return poses
+
+
+# ----------------------------------------------------------------------------- main
+
+def synthesize(settings: SynthSettings) -> Path:
+    """Render the sequence of ``settings`` into ``settings.out`` and return that folder."""
+    s = settings
+    if s.frames < 1:
+        raise ValueError(f"frames: need at least 1, got {s.frames}")
+    if s.motion not in MOTIONS:
+        raise ValueError(f"motion: expected one of {sorted(MOTIONS)}, got {s.motion!r}")
+    if s.noise not in ("kinect", "none"):
+        raise ValueError(f"noise: expected 'kinect' or 'none', got {s.noise!r}")
+    if s.refs < 0 or s.distractors < 0:
+        raise ValueError(f"refs, distractors: must be >= 0, got {s.refs}, {s.distractors}")
+    mesh_path = Path(s.mesh)
+    if not mesh_path.is_file():
+        raise FileNotFoundError(f"mesh: file not found: {mesh_path}")
+    out = Path(s.out)
+    if out.exists() and any(out.iterdir()):
+        if not (out / "meta.json").is_file():
+            raise FileExistsError(f"out: {out} exists, is not empty and is not a sequence folder; refusing to overwrite")
+        for sub in ("rgb", "depth", "masks", "annotated_poses", "refs", "model"):
+            shutil.rmtree(out / sub, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+
+    rng = np.random.default_rng(s.seed)
+    rng_motion, rng_scene, rng_light, rng_noise = (np.random.default_rng(x) for x in rng.integers(0, 2**63, 4))
+    K = intrinsics(s)
+    obj = load_textured_mesh(mesh_path, max_texture=s.max_texture)
+    center = obj.center
+
+    # Trajectory.
+    if s.motion == "robot":
+        traj = MOTIONS["robot"](s.frames, center, rng_motion, total_angle=s.turn)
+    elif s.motion == "hand":
+        traj = MOTIONS["hand"](s.frames, center, rng_motion, deg_per_frame=s.turn / 60.0)
+    else:
+        traj = MOTIONS["static"](s.frames, center, rng_motion, base_z=float(obj.vertices[:, 2].min()))
+    gt = traj.obj2cam
+
+    # Distractors.
+    paths = [Path(p) for p in s.distractor_meshes] or find_distractor_meshes(mesh_path)
+    if s.distractors and not paths:
+        print(f"synth: no distractor meshes found beside {mesh_path}; rendering without", file=sys.stderr)
+    chosen = [paths[i % len(paths)] for i in (rng_scene.permutation(max(len(paths), 1))[:s.distractors] if paths else [])]
+    if len(chosen) < s.distractors and paths:
+        chosen += [paths[int(i)] for i in rng_scene.integers(0, len(paths), s.distractors - len(chosen))]
+    d_meshes = [load_textured_mesh(p, max_texture=s.max_texture) for p in chosen]
+    obj_xy = (traj.obj2world[0, :3, :3] @ center + traj.obj2world[0, :3, 3])[:2]
+    if s.motion == "static":
+        region = (obj_xy[0] - 0.35, obj_xy[0] + 0.35, obj_xy[1] - 0.35, obj_xy[1] + 0.35)
+        d_poses = _place_distractors(rng_scene, d_meshes, obj_xy, obj.radius + 0.03, region)
+    else:
+        d_poses = _place_distractors(rng_scene, d_meshes, obj_xy, obj.radius + 0.05, (-0.35, 0.35, 0.0, 0.35))
+
+    refs_T = reference_poses(gt[0], center, s.refs, s.ref_spread)
+    light = np.stack([rng_light.uniform(-1, 1, s.frames + s.refs) * s.light_jitter,
+                      1.0 + rng_light.uniform(-1, 1, s.frames + s.refs) * s.light_jitter / 2], 1)
+    noise = KinectNoise()
+
+    write_K(out / "cam_K.txt", K)
+    copy_model(mesh_path, out / "model")
+    travel, max_from_first = rotation_travel(gt)
+    meta = {
+        "generator": "uapose synth",
+        "settings": {k: (v if not isinstance(v, Path) else str(v)) for k, v in dataclasses.asdict(s).items()
+                     if k not in ("out", "quiet")},
+        "mesh": str(mesh_path),
+        "model": f"model/{mesh_path.name}",
+        "seed": s.seed,
+        "motion": {"type": s.motion, "rotation_travel_deg": round(travel, 3),
+                   "max_rotation_from_first_deg": round(max_from_first, 3)},
+        "noise": noise.to_dict() if s.noise == "kinect" else {"model": "none"},
+        "renderer": {"blender": _blender_version(), "rgb_engine": s.engine,
+                     "depth_and_masks": "workbench flat, no anti-aliasing, planar Z pass",
+                     "samples": s.samples if s.engine != "workbench" else None,
+                     "width": s.width, "height": s.height, "K": K.tolist(), "max_texture": s.max_texture},
+        "scene": {"table": s.table, "occluder": (("gripper" if s.motion == "robot" else "hand")
+                                                  if s.occluder and s.motion != "static" else None),
+                  "distractors": [{"mesh": str(p), "obj2world": T.round(9).tolist()} for p, T in zip(chosen, d_poses)],
+                  "cam2world_first": traj.cam2world[0].round(9).tolist()},
+        "refs": {"count": s.refs, "spread_deg": s.ref_spread, "occluders_hidden": True},
+        "masks": "visible object pixels (occluded parts removed)",
+        "frames": s.frames,
+    }
+    (out / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+
+    with RenderScene(K, s.width, s.height, engine=s.engine, samples=s.samples,
+                     background=(0.20, 0.21, 0.23), name="uapose_synth") as rs:
+        rs.add(obj, "object", ID_OBJECT)
+        if s.table:
+            rs.add(table(seed=s.seed), "table", ID_TABLE)
+            rs.set_world_pose("table", np.eye(4))
+        occluder = None
+        if s.occluder and s.motion in ("robot", "hand"):
+            occluder = (gripper if s.motion == "robot" else hand)(obj.extent, center)
+            rs.add(occluder, "occluder", ID_OCCLUDER)
+        for i, (m, T) in enumerate(zip(d_meshes, d_poses)):
+            rs.add(m, f"distractor{i}", ID_DISTRACTOR0 + i)
+            rs.set_world_pose(f"distractor{i}", T)
+
+        def shoot(cam2world, obj2world, k_light, show_occluder):
+            rs.set_camera(cam2world)
+            rs.set_world_pose("object", obj2world)
+            if occluder is not None:
+                rs.set_world_pose("occluder", obj2world)
+                rs.set_visible("occluder", show_occluder)
+            rs.set_lighting(float(light[k_light, 0]), float(light[k_light, 1]))
+            p = render_passes(rs)
+            mask = p.mask(ID_OBJECT)
+            depth = p.depth if s.noise == "none" else apply_kinect_noise(p.depth, K, rng_noise, noise)
+            return p.rgb, depth, mask
+
+        # References first (they are short, and the test frames then stream out).
+        for i, T in enumerate(refs_T):
+            cam2world = traj.obj2world[0] @ np.linalg.inv(T)
+            rgb, depth, mask = shoot(cam2world, traj.obj2world[0], s.frames + i, False)
+            write_frame(out / "refs", f"{i:06d}", Frame(rgb, depth, K, mask, T), pose_dir="poses")
+        if s.refs:
+            write_K(out / "refs" / "cam_K.txt", K)
+
+        t_start = time.perf_counter()
+        for k in range(s.frames):
+            rgb, depth, mask = shoot(traj.cam2world[k], traj.obj2world[k], k, True)
+            write_frame(out, f"{k:06d}", Frame(rgb, depth, K, mask, gt[k]))
+            if not s.quiet and ((k + 1) % 10 == 0 or k + 1 == s.frames):
+                el = time.perf_counter() - t_start
+                print(f"synth: frame {k + 1}/{s.frames}  {(k + 1) / el:.2f} fps", flush=True)
+        elapsed = time.perf_counter() - t_start
+    if not s.quiet:
+        print(f"synth: wrote {s.frames} frames + {s.refs} refs to {out} "
+              f"({s.frames / elapsed:.2f} fps, {s.engine} {s.width}x{s.height}, {len(d_meshes)} distractors)")
+    return out
+
+
+def _blender_version() -> str:
+    import bpy
+
+    return bpy.app.version_string
