@@ -1,15 +1,22 @@
-"""The Blender add-on: panel, operators and settings (imports bpy; torch only inside operators)."""
+"""The Blender add-on: panel, operators and settings (imports bpy; torch only inside operators).
+
+Modules: ``properties`` (``scene.uapose``), ``operators`` (``uapose.*``), ``panels`` (3D View
+sidebar tab "UA-Pose"), ``scene`` (the results scene from a RUN folder), ``job`` (a run driven
+from a modal timer), ``paths`` (the extension's user folder).
+"""
 
 import bpy  # noqa: F401
 
-classes: tuple = ()
+from . import operators, panels, properties
+
+_modules = (properties, operators, panels)
 
 
 def register() -> None:
-    for cls in classes:
-        bpy.utils.register_class(cls)
+    for m in _modules:
+        m.register()
 
 
 def unregister() -> None:
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+    for m in reversed(_modules):
+        m.unregister()
