@@ -51,19 +51,32 @@ class KinectNoise:
 
 
 def _normal_angle(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) angle (degrees) between the depth map's surface normal and the viewing ray."""
+    """(H, W) angle (degrees) between the depth map's surface normal and the viewing ray.
+
+    Normals from central differences of the back-projected points (float32, component-wise for
+    speed); 0 where the normal is undefined.
+    """
     h, w = depth.shape
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    P = np.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth], -1)
-    du = np.zeros_like(P)
-    dv = np.zeros_like(P)
-    du[:, 1:-1] = (P[:, 2:] - P[:, :-2]) / 2
-    dv[1:-1] = (P[2:] - P[:-2]) / 2
-    n = np.cross(du, dv)
-    norm = np.linalg.norm(n, axis=-1)
-    ray = P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-12)
-    cos = np.abs(np.einsum("hwc,hwc->hw", n, ray)) / np.maximum(norm, 1e-20)
-    return np.where(norm > 0, np.rad2deg(np.arccos(np.clip(cos, 0, 1))), 0.0)
+    z = depth.astype(np.float32)
+    xs = ((np.arange(w, dtype=np.float32) - np.float32(K[0, 2])) / np.float32(K[0, 0]))[None, :]
+    ys = ((np.arange(h, dtype=np.float32) - np.float32(K[1, 2])) / np.float32(K[1, 1]))[:, None]
+    X, Y = xs * z, ys * z
+
+    def grad(a: np.ndarray, axis: int) -> np.ndarray:
+        g = np.zeros_like(a)
+        if axis == 1:
+            g[:, 1:-1] = a[:, 2:] - a[:, :-2]
+        else:
+            g[1:-1] = a[2:] - a[:-2]
+        return g
+
+    ux, uy, uz = grad(X, 1), grad(Y, 1), grad(z, 1)
+    vx, vy, vz = grad(X, 0), grad(Y, 0), grad(z, 0)
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    dot = np.abs(nx * X + ny * Y + nz * z)
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz) * np.sqrt(X * X + Y * Y + z * z)
+    cos = np.divide(dot, norm, out=np.ones_like(dot), where=norm > 0)
+    return np.rad2deg(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 
 def apply_kinect_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator,
@@ -81,8 +94,9 @@ def apply_kinect_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generato
     valid = d > 0
     # 1. lateral noise: read a jittered neighbour (nearest).
     u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    mx = u + rng.normal(0, params.sigma_lateral, (h, w)).astype(np.float32)
-    my = v + rng.normal(0, params.sigma_lateral, (h, w)).astype(np.float32)
+    lat = np.float32(params.sigma_lateral)
+    mx = u + lat * rng.standard_normal((h, w), dtype=np.float32)
+    my = v + lat * rng.standard_normal((h, w), dtype=np.float32)
     out = cv2.remap(d, np.rint(mx), np.rint(my), cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
     # 2. depth edges (on the clean depth; background counts as far away).
     far = np.where(valid, d, np.float32(params.max_range * 2))
@@ -91,11 +105,11 @@ def apply_kinect_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generato
     edge = jump > params.edge_jump
     drop = edge & (rng.random((h, w)) < params.edge_drop)
     # 3. grazing angles.
-    drop |= valid & (_normal_angle(np.where(valid, d, 0.0).astype(np.float64), K) > params.grazing_deg) & ~edge
+    drop |= valid & (_normal_angle(np.where(valid, d, 0.0), K) > params.grazing_deg) & ~edge
     # 4. axial noise.
     z = out.astype(np.float64)
     sigma = params.sigma_0 + params.sigma_2 * (z - params.z_0) ** 2
-    z = z + rng.normal(0, 1, (h, w)) * sigma
+    z = z + rng.standard_normal((h, w), dtype=np.float32) * sigma
     # 5. disparity quantisation.
     fb = K[0, 0] * params.baseline
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -57,7 +57,7 @@ def table(size: float = 1.6, seed: int = 0, texture_size: int = 512) -> Textured
 def gripper(extent: np.ndarray, center: np.ndarray) -> TexturedMesh:
     """A two-finger parallel gripper holding an object of bounding box ``extent`` (3,) about ``center``.
 
-    The fingers close along the object's shorter horizontal axis, high on the object (70 % of its
+    The fingers close along the object's shorter horizontal axis, high on the object (80 % of its
     height), the palm sits behind it and a short wrist link runs up and away, so the gripper occludes
     the object's upper part from most viewpoints.
     """
@@ -65,9 +65,9 @@ def gripper(extent: np.ndarray, center: np.ndarray) -> TexturedMesh:
     c = np.asarray(center, np.float64)
     close = 0 if e[0] <= e[1] else 1  # fingers press on +-close axis
     app = 1 - close  # the gripper approaches along this axis
-    z = c[2] + 0.2 * e[2]
-    finger_len = 0.6 * e[app] + 0.02
-    fh, ft = 0.045, 0.012  # finger height and thickness
+    z = c[2] + 0.3 * e[2]
+    finger_len = 0.55 * e[app] + 0.015
+    fh, ft = 0.028, 0.009  # finger height and thickness
     parts = []
     for side in (-1, 1):
         ext = np.zeros(3)
@@ -78,28 +78,28 @@ def gripper(extent: np.ndarray, center: np.ndarray) -> TexturedMesh:
         pos[2] = z
         parts.append(_box(ext, pos))
     palm_ext = np.zeros(3)
-    palm_ext[close], palm_ext[app], palm_ext[2] = e[close] + 2 * ft + 0.03, 0.04, 0.07
+    palm_ext[close], palm_ext[app], palm_ext[2] = e[close] + 2 * ft + 0.02, 0.03, 0.045
     palm = c.copy()
-    palm[app] = c[app] + e[app] / 2 + 0.02 + 0.02
+    palm[app] = c[app] + e[app] / 2 + 0.02 + 0.015
     palm[2] = z
     parts.append(_box(palm_ext, palm))
     # Wrist link: a short box from the palm, up and away from the object.
     import trimesh
 
-    arm = trimesh.creation.box(extents=[0.045, 0.045, 0.12])
+    arm = trimesh.creation.box(extents=[0.035, 0.035, 0.09])
     direction = np.zeros(3)
     direction[app] = 1.0
     direction[2] = 1.2
     direction /= np.linalg.norm(direction)
     R = trimesh.geometry.align_vectors([0, 0, 1], direction)
-    R[:3, 3] = palm + direction * (0.06 + 0.02)
+    R[:3, 3] = palm + direction * (0.045 + 0.015)
     arm.apply_transform(R)
     parts.append(arm)
     return solid_mesh(_concat(parts), GRIPPER_COLOR, "gripper")
 
 
 def hand(extent: np.ndarray, center: np.ndarray) -> TexturedMesh:
-    """A hand-like occluder holding an object: a palm on its back (+y), four fingers wrapping
+    """A hand-like occluder holding an object: a palm on its back (+y), three fingers wrapping
     over its front (-y) at different heights, a thumb on the other side and a forearm."""
     import trimesh
 
@@ -107,12 +107,12 @@ def hand(extent: np.ndarray, center: np.ndarray) -> TexturedMesh:
     c = np.asarray(center, np.float64)
     parts = []
     palm = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-    palm.apply_scale([max(0.045, 0.45 * e[0]), 0.018, 0.05])
+    palm.apply_scale([max(0.035, 0.35 * e[0]), 0.015, 0.04])
     palm.apply_translation(c + [0.0, e[1] / 2 + 0.018, -0.05 * e[2]])
     parts.append(palm)
-    r = 0.009
-    heights = c[2] + e[2] * np.array([0.12, 0.0, -0.12, -0.23])
-    lengths = np.array([0.75, 0.85, 0.8, 0.65]) * (e[0] + 0.02)
+    r = 0.008
+    heights = c[2] + e[2] * np.array([0.1, -0.05, -0.2])
+    lengths = np.array([0.7, 0.8, 0.6]) * (e[0] + 0.02)
     for k, (zk, lk) in enumerate(zip(heights, lengths)):
         # A finger runs along x across the front face, from the +x side, curling round the object.
         f = trimesh.creation.capsule(height=lk, radius=r, count=[8, 8])

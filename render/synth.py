@@ -269,7 +269,10 @@ def synthesize(settings: SynthSettings) -> Path:
             rs.add(m, f"distractor{i}", ID_DISTRACTOR0 + i)
             rs.set_world_pose(f"distractor{i}", T)
 
+        timing = {"render": 0.0, "noise": 0.0, "write": 0.0}
+
         def shoot(cam2world, obj2world, k_light, show_occluder):
+            t0 = time.perf_counter()
             rs.set_camera(cam2world)
             rs.set_world_pose("object", obj2world)
             if occluder is not None:
@@ -277,8 +280,11 @@ def synthesize(settings: SynthSettings) -> Path:
                 rs.set_visible("occluder", show_occluder)
             rs.set_lighting(float(light[k_light, 0]), float(light[k_light, 1]))
             p = render_passes(rs)
+            t1 = time.perf_counter()
             mask = p.mask(ID_OBJECT)
             depth = p.depth if s.noise == "none" else apply_kinect_noise(p.depth, K, rng_noise, noise)
+            timing["render"] += t1 - t0
+            timing["noise"] += time.perf_counter() - t1
             return p.rgb, depth, mask
 
         # References first (they are short, and the test frames then stream out).
@@ -292,14 +298,19 @@ def synthesize(settings: SynthSettings) -> Path:
         t_start = time.perf_counter()
         for k in range(s.frames):
             rgb, depth, mask = shoot(traj.cam2world[k], traj.obj2world[k], k, True)
+            t_w = time.perf_counter()
             write_frame(out, f"{k:06d}", Frame(rgb, depth, K, mask, gt[k]))
+            timing["write"] += time.perf_counter() - t_w
             if not s.quiet and ((k + 1) % 10 == 0 or k + 1 == s.frames):
                 el = time.perf_counter() - t_start
                 print(f"synth: frame {k + 1}/{s.frames}  {(k + 1) / el:.2f} fps", flush=True)
         elapsed = time.perf_counter() - t_start
     if not s.quiet:
+        n = s.frames + s.refs
         print(f"synth: wrote {s.frames} frames + {s.refs} refs to {out} "
-              f"({s.frames / elapsed:.2f} fps, {s.engine} {s.width}x{s.height}, {len(d_meshes)} distractors)")
+              f"({s.frames / elapsed:.2f} fps, {s.engine} {s.width}x{s.height}, {len(d_meshes)} distractors; "
+              f"per view: render {1000 * timing['render'] / n:.0f} ms, noise {1000 * timing['noise'] / n:.0f} ms, "
+              f"write {1000 * timing['write'] / s.frames:.0f} ms)")
     return out
 
 
