@@ -53,7 +53,7 @@ class SynthSettings:
     seed: int = field(default=0, metadata={"help": "random seed (same settings + seed = byte-identical files)"})
     engine: Literal["workbench", "cycles", "eevee"] = field(
         default="workbench", metadata={"help": "RGB engine; depth and masks always come from exact Workbench passes"})
-    samples: int = field(default=16, metadata={"help": "render samples for cycles / eevee"})
+    samples: int = field(default=0, metadata={"help": "render samples for cycles / eevee (0 = 16 for cycles, 1 for eevee)"})
     width: int = field(default=640, metadata={"help": "image width in pixels"})
     height: int = field(default=480, metadata={"help": "image height in pixels"})
     fx: float = field(default=0.0, metadata={"help": "focal length in pixels (fx = fy); 0 = 0.96 * width"})
@@ -243,7 +243,8 @@ def synthesize(settings: SynthSettings) -> Path:
         "noise": noise.to_dict() if s.noise == "kinect" else {"model": "none"},
         "renderer": {"blender": _blender_version(), "rgb_engine": s.engine,
                      "depth_and_masks": "workbench flat, no anti-aliasing, planar Z pass",
-                     "samples": s.samples if s.engine != "workbench" else None,
+                     "samples": (s.samples if s.samples > 0 else (1 if s.engine == "eevee" else 16))
+                     if s.engine != "workbench" else None,
                      "width": s.width, "height": s.height, "K": K.tolist(), "max_texture": s.max_texture},
         "scene": {"table": s.table, "occluder": (("gripper" if s.motion == "robot" else "hand")
                                                   if s.occluder and s.motion != "static" else None),
@@ -255,7 +256,8 @@ def synthesize(settings: SynthSettings) -> Path:
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
 
-    with RenderScene(K, s.width, s.height, engine=s.engine, samples=s.samples,
+    samples = s.samples if s.samples > 0 else (1 if s.engine == "eevee" else 16)
+    with RenderScene(K, s.width, s.height, engine=s.engine, samples=samples,
                      background=(0.20, 0.21, 0.23), name="uapose_synth") as rs:
         rs.add(obj, "object", ID_OBJECT)
         if s.table:
