@@ -149,26 +149,33 @@ def _result_fields(result) -> tuple[np.ndarray, float, float, float, bool, str]:
         v = getattr(result, name, float("nan"))
         return float("nan") if v is None else float(v)
 
-    pose = np.asarray(result.pose, dtype=np.float64)
+    pose = np.full((4, 4), np.nan) if result.pose is None else np.asarray(result.pose, dtype=np.float64)
     return (pose, num("score"), num("seen_iou"), num("uncertainty_rate"),
             bool(getattr(result, "low_confidence", False)), str(getattr(result, "status", "ok")))
 
 
-def _default_builder(model_settings) -> Builder:
+def model_builder(model_settings) -> Builder:
+    """The default :data:`Builder`: ``core.model.build_model`` with ``model_settings``, returning its mesh."""
+    import re
+
+    step_re = re.compile(r"sdf step (\d+)/(\d+)")
+
     def build(views: list, progress: Callable[[float], None] | None = None) -> ObjectMesh:
         from ..model.build import build_model
 
-        def report(*args, **kwargs) -> None:
-            # build_model reports (step, total) or a fraction; pass a fraction on.
+        def report(message: str) -> None:
+            # build_model reports one line per stage / logged step; pass the training fraction on.
             if progress is None:
                 return
-            if len(args) >= 2 and args[1]:
-                progress(float(args[0]) / float(args[1]))
-            elif args:
-                progress(float(args[0]))
+            m = step_re.search(str(message))
+            if m:
+                progress(int(m.group(1)) / max(1, int(m.group(2))))
+            elif str(message).startswith("marching cubes"):
+                progress(0.95)
+            else:
+                progress(0.0 if str(message).startswith("normalised") else 1.0)
 
-        model = build_model(views, model_settings, progress=report)
-        return model.mesh
+        return build_model(views, model_settings, progress=report).mesh
 
     return build
 
@@ -231,7 +238,7 @@ class OnlineRunner:
 
             model_settings = ModelSettings()
         self.model_settings = model_settings
-        self._builder = builder or _default_builder(model_settings)
+        self._builder = builder or model_builder(model_settings)
         self._estimator_factory = estimator_factory or _default_estimator
         self._rasterizer = rasterizer
         self.on_progress = on_progress
@@ -345,8 +352,9 @@ class OnlineRunner:
         if i == 0 and s.start == "first_frame":
             pose = self.T0.copy()  # frame 0 defines the object frame
         pose_ms = (time.perf_counter() - tp) * 1000.0
-        frame_ok = status == "ok" and bool(np.all(np.isfinite(pose)))
-        if frame_ok or self._prev_pose is None:
+        has_pose = bool(np.all(np.isfinite(pose)))
+        frame_ok = status == "ok" and has_pose
+        if has_pose and (frame_ok or self._prev_pose is None):
             self._prev_pose = pose
 
         joined, reason = False, "off"
@@ -376,7 +384,8 @@ class OnlineRunner:
                 self._apply(mesh, i, i, used, len(views), secs)
                 applied = True
 
-        write_pose(self.run_dir / "poses" / f"{frame.name}.txt", pose)
+        if has_pose:  # no file for a frame without any pose: scoring counts it as a failure
+            write_pose(self.run_dir / "poses" / f"{frame.name}.txt", pose)
         total_ms = (time.perf_counter() - t0) * 1000.0 - rebuild_ms
         rec = FrameRecord(index=i, name=frame.name, pose=pose, score=score, seen_iou=iou, uncertainty_rate=rate,
                           low_confidence=low, status=status, in_pool=joined, pool_reason=reason,
