@@ -23,7 +23,8 @@ from .raster.base import RenderOutput
 
 @nb.njit(parallel=True, cache=True, nogil=True)
 def _confidence_kernel(mask, unc, test, test_stride):
-    n_pose, h, w = mask.shape
+    """mask, unc: (N, P) uint8 0/1; test: (1 or N, P) uint8 0/1. Branch-free so it vectorises."""
+    n_pose, n_pix = mask.shape
     rate = np.empty(n_pose)
     iou = np.empty(n_pose)
     for n in nb.prange(n_pose):
@@ -32,16 +33,15 @@ def _confidence_kernel(mask, unc, test, test_stride):
         n_unc = 0
         inter = 0
         union = 0
-        for v in range(h):
-            for u in range(w):
-                m = mask[n, v, u]
-                un = m and unc[n, v, u]
-                seen = m and not un
-                t = test[tn, v, u]
-                n_mask += m
-                n_unc += un
-                inter += seen and t
-                union += seen or t
+        for i in range(n_pix):
+            m = mask[n, i]
+            un = m & unc[n, i]
+            seen = m ^ un
+            t = test[tn, i]
+            n_mask += m
+            n_unc += un
+            inter += seen & t
+            union += seen | t
         rate[n] = n_unc / n_mask if n_mask > 0 else 1.0
         iou[n] = inter / union if union > 0 else 0.0
     return rate, iou
@@ -55,6 +55,11 @@ def _check_render(render: RenderOutput) -> tuple[np.ndarray, np.ndarray]:
     if mask.ndim != 3 or unc.shape != mask.shape:
         raise ValueError(f"render: mask {mask.shape} and uncertainty {unc.shape} must both be (N, H, W)")
     return mask, unc
+
+
+def _flat(a: np.ndarray) -> np.ndarray:
+    """(N, H, W) bool -> (N, H * W) uint8 view (bool is one byte holding 0 or 1)."""
+    return a.reshape(a.shape[0], -1).view(np.uint8)
 
 
 def _check_test(test_masks: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
@@ -80,13 +85,13 @@ def confidence(render: RenderOutput, test_masks: np.ndarray) -> tuple[np.ndarray
     """
     mask, unc = _check_render(render)
     test = _check_test(test_masks, mask.shape)
-    return _confidence_kernel(mask, unc, test, 1 if test.shape[0] > 1 else 0)
+    return _confidence_kernel(_flat(mask), _flat(unc), _flat(test), 1 if test.shape[0] > 1 else 0)
 
 
 def uncertainty_rate(render: RenderOutput) -> np.ndarray:
     """(N,) float64 sum(U & m) / sum(m) per pose; 1.0 where nothing is rendered."""
     mask, unc = _check_render(render)
-    return _confidence_kernel(mask, unc, np.zeros((1,) + mask.shape[1:], np.bool_), 0)[0]
+    return _confidence_kernel(_flat(mask), _flat(unc), np.zeros((1, mask[0].size), np.uint8), 0)[0]
 
 
 def seen_iou(render: RenderOutput, test_masks: np.ndarray) -> np.ndarray:
@@ -103,6 +108,22 @@ def seen_iou(render: RenderOutput, test_masks: np.ndarray) -> np.ndarray:
 def _crop_kernel(mask, A, height, width, out):
     h0, w0 = mask.shape
     for n in nb.prange(A.shape[0]):
+        if A[n, 0, 1] == 0.0 and A[n, 1, 0] == 0.0:
+            # axis-aligned crop (what crop_intrinsics makes): columns and rows map separately
+            cols = np.empty(width, np.int64)
+            for u in range(width):
+                xi = int(np.floor(A[n, 0, 0] * u + A[n, 0, 2] + 0.5))
+                cols[u] = xi if 0 <= xi < w0 else -1
+            for v in range(height):
+                yi = int(np.floor(A[n, 1, 1] * v + A[n, 1, 2] + 0.5))
+                if yi < 0 or yi >= h0:
+                    out[n, v, :] = False
+                    continue
+                row = mask[yi]
+                for u in range(width):
+                    xi = cols[u]
+                    out[n, v, u] = row[max(xi, 0)] & (xi >= 0)
+            continue
         for v in range(height):
             for u in range(width):
                 # crop pixel centre (u, v) -> original pixel coordinates; nearest original pixel
