@@ -3,8 +3,8 @@
 Applied to exact planar depth, in this order (parameters in :class:`KinectNoise`, all written to
 ``meta.json``):
 
-1. **lateral noise**: each pixel reads the depth of a neighbour displaced by N(0, sigma_lateral)
-   pixels (nearest neighbour), which frays depth edges;
+1. **lateral noise**: each pixel within 2 pixels of a depth edge reads the depth of a neighbour
+   displaced by N(0, sigma_lateral) pixels (nearest neighbour), which frays depth edges;
 2. **missing readings at depth edges**: where the clean depth jumps by more than
    ``edge_jump`` within a 3 x 3 neighbourhood, a reading is dropped with probability ``edge_drop``;
 3. **missing readings at grazing angles**: where the surface normal (from the clean depth's
@@ -50,11 +50,12 @@ class KinectNoise:
         return {"model": "kinect", **dataclasses.asdict(self)}
 
 
-def _normal_angle(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) angle (degrees) between the depth map's surface normal and the viewing ray.
+def grazing_mask(depth: np.ndarray, K: np.ndarray, max_deg: float) -> np.ndarray:
+    """(H, W) bool: pixels whose surface normal is more than ``max_deg`` from the viewing ray.
 
-    Normals from central differences of the back-projected points (float32, component-wise for
-    speed); 0 where the normal is undefined.
+    Normals from central differences of the back-projected points (float32, component-wise; the
+    angle test is done on squared cosines, no trigonometry per pixel). Pixels without a defined
+    normal are not marked.
     """
     h, w = depth.shape
     z = depth.astype(np.float32)
@@ -65,18 +66,18 @@ def _normal_angle(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     def grad(a: np.ndarray, axis: int) -> np.ndarray:
         g = np.zeros_like(a)
         if axis == 1:
-            g[:, 1:-1] = a[:, 2:] - a[:, :-2]
+            np.subtract(a[:, 2:], a[:, :-2], out=g[:, 1:-1])
         else:
-            g[1:-1] = a[2:] - a[:-2]
+            np.subtract(a[2:], a[:-2], out=g[1:-1])
         return g
 
     ux, uy, uz = grad(X, 1), grad(Y, 1), grad(z, 1)
     vx, vy, vz = grad(X, 0), grad(Y, 0), grad(z, 0)
     nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    dot = np.abs(nx * X + ny * Y + nz * z)
-    norm = np.sqrt(nx * nx + ny * ny + nz * nz) * np.sqrt(X * X + Y * Y + z * z)
-    cos = np.divide(dot, norm, out=np.ones_like(dot), where=norm > 0)
-    return np.rad2deg(np.arccos(np.clip(cos, 0.0, 1.0)))
+    dot = nx * X + ny * Y + nz * z
+    n2 = (nx * nx + ny * ny + nz * nz) * (X * X + Y * Y + z * z)
+    c2 = np.float32(np.cos(np.deg2rad(max_deg)) ** 2)
+    return (n2 > 0) & (dot * dot < c2 * n2)
 
 
 def apply_kinect_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator,
@@ -92,29 +93,36 @@ def apply_kinect_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generato
         raise ValueError(f"depth: expected (H, W), got {d.shape}")
     h, w = d.shape
     valid = d > 0
-    # 1. lateral noise: read a jittered neighbour (nearest).
-    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    lat = np.float32(params.sigma_lateral)
-    mx = u + lat * rng.standard_normal((h, w), dtype=np.float32)
-    my = v + lat * rng.standard_normal((h, w), dtype=np.float32)
-    out = cv2.remap(d, np.rint(mx), np.rint(my), cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-    # 2. depth edges (on the clean depth; background counts as far away).
-    far = np.where(valid, d, np.float32(params.max_range * 2))
     kernel = np.ones((3, 3), np.uint8)
+    far = np.where(valid, d, np.float32(params.max_range * 2))  # background counts as far away
     jump = cv2.dilate(far, kernel) - cv2.erode(far, kernel)
     edge = jump > params.edge_jump
-    drop = edge & (rng.random((h, w)) < params.edge_drop)
+    # 1. lateral noise: read a jittered neighbour (nearest). Only a pixel near a depth edge can
+    #    read a noticeably different depth, so only those draw offsets (the rest would read
+    #    their smooth neighbourhood, an effect far below the axial noise).
+    out = d.copy()
+    band = cv2.dilate(edge.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    if params.sigma_lateral > 0 and band.any():
+        vv, uu = np.nonzero(band)
+        du = np.rint(params.sigma_lateral * rng.standard_normal(len(uu), dtype=np.float32)).astype(np.int64)
+        dv = np.rint(params.sigma_lateral * rng.standard_normal(len(vv), dtype=np.float32)).astype(np.int64)
+        out[vv, uu] = d[np.clip(vv + dv, 0, h - 1), np.clip(uu + du, 0, w - 1)]
+    # 2. depth edges (on the clean depth).
+    drop = edge & (rng.random((h, w), dtype=np.float32) < params.edge_drop)
     # 3. grazing angles.
-    drop |= valid & (_normal_angle(np.where(valid, d, 0.0), K) > params.grazing_deg) & ~edge
+    drop |= valid & grazing_mask(d, K, params.grazing_deg) & ~edge
     # 4. axial noise.
-    z = out.astype(np.float64)
-    sigma = params.sigma_0 + params.sigma_2 * (z - params.z_0) ** 2
-    z = z + rng.standard_normal((h, w), dtype=np.float32) * sigma
+    z = out.copy()
+    has = out > 0
+    zs = z[has]
+    sigma = np.float32(params.sigma_0) + np.float32(params.sigma_2) * (zs - np.float32(params.z_0)) ** 2
+    z[has] = zs + rng.standard_normal(len(zs), dtype=np.float32) * sigma
     # 5. disparity quantisation.
-    fb = K[0, 0] * params.baseline
+    fb = np.float32(K[0, 0] * params.baseline)
+    sub = np.float32(params.subpixel)
     with np.errstate(divide="ignore", invalid="ignore"):
-        disp = np.round(fb / z * params.subpixel) / params.subpixel
-        z = np.where(disp > 0, fb / disp, 0.0)
+        disp = np.round(fb / z * sub) / sub
+        z = np.where(disp > 0, fb / disp, np.float32(0.0))
     # 6. holes.
     holes = np.zeros((h, w), np.uint8)
     scale = w / 640.0

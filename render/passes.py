@@ -3,7 +3,11 @@
 Two renders per image:
 
 - **appearance** (:func:`render_rgb`): the chosen engine (Workbench studio lighting with the
-  objects' textures, or Cycles / EEVEE with area lights), anti-aliased, 8-bit sRGB PNG.
+  objects' textures, or Cycles / EEVEE with area lights), 8-bit sRGB PNG. Workbench's own FXAA
+  costs more than the rest of the render on llvmpipe (0.15 s of 0.22 s at 640 x 480), so by
+  default (``RenderScene.aa = "edges"``) Workbench renders without anti-aliasing and
+  :func:`smooth_edges` blends the pixels on instance boundaries, which the exact geometry pass
+  gives for free; ``aa = "fxaa"`` uses Blender's FXAA, ``"off"`` neither.
 - **geometry** (:func:`render_geometry`): always Workbench with flat lighting, each object in
   its flat instance colour, no anti-aliasing and a transparent film, written as an uncompressed
   32-bit multilayer EXR with the Depth pass. Workbench's Depth is planar z; instance ids come from
@@ -60,7 +64,7 @@ def render_rgb(rs: RenderScene) -> np.ndarray:
         sh.light = "STUDIO"
         sh.color_type = "TEXTURE"
         sh.studiolight_intensity = rs.intensity
-        sc.display.render_aa = "FXAA"
+        sc.display.render_aa = "FXAA" if rs.aa == "fxaa" else "OFF"
     s = sc.render.image_settings
     s.media_type = "IMAGE"
     s.file_format = "PNG"
@@ -106,8 +110,24 @@ def render_geometry(rs: RenderScene) -> tuple[np.ndarray, np.ndarray]:
     return depth, instances
 
 
+def smooth_edges(rgb: np.ndarray, instances: np.ndarray) -> np.ndarray:
+    """Anti-alias silhouettes: pixels next to a change of instance id get the 3 x 3 Gaussian
+    blur of the image (the inside of each object is left untouched)."""
+    import cv2
+
+    k = np.ones((3, 3), np.uint8)
+    ids = instances.astype(np.uint8)
+    edge = cv2.dilate(ids, k) != cv2.erode(ids, k)
+    blurred = cv2.GaussianBlur(rgb, (3, 3), 0)
+    out = rgb.copy()
+    out[edge] = blurred[edge]
+    return out
+
+
 def render_passes(rs: RenderScene, rgb: bool = True) -> Passes:
     """Render the appearance (when ``rgb``) and geometry passes of the scene's current state."""
     image = render_rgb(rs) if rgb else None
     depth, instances = render_geometry(rs)
+    if image is not None and rs.engine == "workbench" and rs.aa == "edges":
+        image = smooth_edges(image, instances)
     return Passes(image, depth, instances)

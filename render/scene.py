@@ -49,13 +49,18 @@ class RenderScene:
         engine: appearance engine for the RGB pass; depth and masks always come from Workbench.
         samples: samples for Cycles / EEVEE.
         background: linear RGB world colour.
+        aa: Workbench anti-aliasing of the RGB pass: "edges" (blend instance boundaries after
+            the render, fast), "fxaa" (Blender's FXAA, slow on llvmpipe) or "off".
     """
 
     def __init__(self, K: np.ndarray, width: int, height: int, engine: Engine = "workbench",
                  samples: int = 16, background: tuple[float, float, float] = (0.05, 0.05, 0.05),
-                 name: str = "uapose_render") -> None:
+                 name: str = "uapose_render", aa: Literal["edges", "fxaa", "off"] = "edges") -> None:
         import bpy
 
+        if aa not in ("edges", "fxaa", "off"):
+            raise ValueError(f"aa: expected 'edges', 'fxaa' or 'off', got {aa!r}")
+        self.aa = aa
         if engine not in ENGINES:
             raise ValueError(f"engine: expected one of {sorted(ENGINES)}, got {engine!r}")
         self.engine = engine

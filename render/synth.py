@@ -53,6 +53,8 @@ class SynthSettings:
     seed: int = field(default=0, metadata={"help": "random seed (same settings + seed = byte-identical files)"})
     engine: Literal["workbench", "cycles", "eevee"] = field(
         default="workbench", metadata={"help": "RGB engine; depth and masks always come from exact Workbench passes"})
+    aa: Literal["edges", "fxaa", "off"] = field(
+        default="edges", metadata={"help": "workbench RGB anti-aliasing: blend silhouette edges (fast), Blender's FXAA (slow), off"})
     samples: int = field(default=0, metadata={"help": "render samples for cycles / eevee (0 = 16 for cycles, 1 for eevee)"})
     width: int = field(default=640, metadata={"help": "image width in pixels"})
     height: int = field(default=480, metadata={"help": "image height in pixels"})
@@ -241,7 +243,7 @@ def synthesize(settings: SynthSettings) -> Path:
         "motion": {"type": s.motion, "rotation_travel_deg": round(travel, 3),
                    "max_rotation_from_first_deg": round(max_from_first, 3)},
         "noise": noise.to_dict() if s.noise == "kinect" else {"model": "none"},
-        "renderer": {"blender": _blender_version(), "rgb_engine": s.engine,
+        "renderer": {"blender": _blender_version(), "rgb_engine": s.engine, "aa": s.aa if s.engine == "workbench" else None,
                      "depth_and_masks": "workbench flat, no anti-aliasing, planar Z pass",
                      "samples": (s.samples if s.samples > 0 else (1 if s.engine == "eevee" else 16))
                      if s.engine != "workbench" else None,
@@ -257,7 +259,7 @@ def synthesize(settings: SynthSettings) -> Path:
     (out / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
 
     samples = s.samples if s.samples > 0 else (1 if s.engine == "eevee" else 16)
-    with RenderScene(K, s.width, s.height, engine=s.engine, samples=samples,
+    with RenderScene(K, s.width, s.height, engine=s.engine, samples=samples, aa=s.aa,
                      background=(0.20, 0.21, 0.23), name="uapose_synth") as rs:
         rs.add(obj, "object", ID_OBJECT)
         if s.table:
