@@ -143,3 +143,16 @@ def test_overlay_contours_on_silhouette(mustard):
     ref = face >= 0
     assert drawn.sum() > 30
     assert np.all(_boundary(ref)[drawn] | ref[drawn])  # contour pixels hug the silhouette
+
+
+def test_smooth_edges_touches_only_silhouettes():
+    from uapose.render.passes import smooth_edges
+
+    rgb = np.zeros((20, 30, 3), np.uint8)
+    rgb[5:15, 10:20] = 200
+    inst = np.zeros((20, 30), np.int16)
+    inst[5:15, 10:20] = 1
+    out = smooth_edges(rgb, inst)
+    np.testing.assert_array_equal(out[7:13, 12:18], 200)  # object interior unchanged
+    np.testing.assert_array_equal(out[:3], 0)  # far background unchanged
+    assert 0 < out[5, 15, 0] < 200 and 0 < out[4, 15, 0] < 200  # both sides of the edge blended
