@@ -1,0 +1,248 @@
+"""Build the hybrid object model M = (E, U) from posed RGB-D views (SPEC section 2, paper sec. 3.2).
+
+::
+
+    model = build_model(views, ModelSettings())
+    model.mesh            # ObjectMesh in the views' object frame (metres), colours + uncertainty
+    model.stats           # timings (sdf_s, mc_s, colors_s, uncertainty_s, total_s), sizes, losses
+    model.save(folder); HybridModel.load(folder)
+
+Steps: normalise (``normalize.py``) -> train the neural SDF (``train.py``) -> marching cubes and
+colours (``extract.py``) -> per-vertex uncertainty (``uncertainty.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..mesh import ObjectMesh, load_mesh
+from .encoding import GridEncoding
+from .extract import marching_cubes, sdf_volume, vertex_colors
+from .network import SDFNetwork
+from .normalize import Normalization, fit_normalization, views_point_cloud
+from .rays import make_ray_bank
+from .train import train_sdf
+from .uncertainty import compute_uncertainty
+
+PLY_NAME = "model.ply"
+JSON_NAME = "model.json"
+
+
+@dataclass
+class ModelSettings:
+    """Settings of one model build; defaults follow the paper's supp. A where it gives a value."""
+
+    # --- grid encoding (paper: 4 levels, 16..128, 2 features, table 2^22)
+    levels: int = field(default=4, metadata={"help": "grid encoding levels (paper: 4)"})
+    base_resolution: int = field(default=16, metadata={"help": "coarsest grid resolution (paper: 16)"})
+    finest_resolution: int = field(default=128, metadata={"help": "finest grid resolution (paper: 128)"})
+    features_per_level: int = field(default=2, metadata={"help": "features per grid level (paper: 2)"})
+    log2_table_size: int = field(default=22, metadata={
+        "help": "log2 of the per-level table size (paper: 22); a level that fits is stored densely, as Instant-NGP does"})
+    # --- networks (paper: geometry 2x64 ReLU -> SDF + 16-dim feature; appearance 3x64, sigmoid)
+    hidden: int = field(default=64, metadata={"help": "geometry MLP hidden width (paper: 64)"})
+    feature_dim: int = field(default=16, metadata={"help": "geometry feature passed to the appearance MLP (paper: 16)"})
+    appearance_hidden: int = field(default=64, metadata={"help": "appearance MLP hidden width (paper: 64)"})
+    prior_radius: float = field(default=0.7, metadata={
+        "help": "radius (normalised cube units) of the sphere prior the SDF is a residual on; unobserved space stays inside it"})
+    # --- training (paper: 2048 rays, 500 steps, truncation 1 cm, w_c 100, w_e 1, w_s 1000)
+    steps: int = field(default=500, metadata={"help": "SDF training steps (paper: 500)"})
+    batch_rays: int = field(default=2048, metadata={"help": "rays per step (paper: 2048)"})
+    foreground_fraction: float = field(default=0.75, metadata={
+        "help": "fraction of the rays drawn from object-mask pixels (the rest: background pixels, free space)"})
+    truncation: float = field(default=0.01, metadata={"help": "truncation distance lambda in metres (paper: 0.01)"})
+    n_band: int = field(default=6, metadata={"help": "samples per foreground ray in the band [depth - lambda, depth + lambda/2]"})
+    n_free: int = field(default=3, metadata={"help": "free-space samples per foreground ray in front of the band"})
+    n_background: int = field(default=4, metadata={"help": "free-space samples per background ray"})
+    background_ring_fraction: float = field(default=0.5, metadata={
+        "help": "fraction of the background rays drawn from a ring of ring_px pixels around the mask"})
+    ring_px: int = field(default=12, metadata={"help": "width in pixels of the background ring around the mask"})
+    color_rays: int = field(default=1024, metadata={"help": "foreground rays per step that also get the colour loss"})
+    n_eikonal_band: int = field(default=512, metadata={"help": "band samples per step that also get the eikonal term"})
+    n_eikonal_uniform: int = field(default=256, metadata={"help": "uniform points in the cube per step with the eikonal term"})
+    w_color: float = field(default=100.0, metadata={"help": "colour loss weight w_c (paper: 100)"})
+    w_empty: float = field(default=1.0, metadata={"help": "empty-space loss weight w_e (paper: 1)"})
+    w_surface: float = field(default=1000.0, metadata={"help": "near-surface loss weight w_s (paper: 1000)"})
+    w_eikonal: float = field(default=10.0, metadata={"help": "eikonal loss weight w_eik (paper: not given)"})
+    lr_grid: float = field(default=1e-2, metadata={"help": "Adam learning rate of the grid table"})
+    lr_mlp: float = field(default=2e-3, metadata={"help": "Adam learning rate of the MLPs"})
+    # --- normalisation, extraction, uncertainty
+    margin: float = field(default=0.25, metadata={"help": "padding of the normalisation cube around the observed points (relative)"})
+    mc_resolution: int = field(default=128, metadata={"help": "marching-cubes grid nodes per axis over the cube"})
+    visibility_tolerance: float | None = field(default=None, metadata={
+        "help": "z-buffer tolerance (m) of the seen test; default 2 percent of the mesh radius, at least 2 mm"})
+    seed: int = field(default=0, metadata={"help": "random seed (network init and ray sampling)"})
+    log_every: int = field(default=100, metadata={"help": "report training losses every N steps"})
+
+    def __post_init__(self) -> None:
+        for name in ("levels", "base_resolution", "finest_resolution", "features_per_level", "steps",
+                     "batch_rays", "n_band", "mc_resolution", "hidden", "feature_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"ModelSettings.{name}: must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.foreground_fraction <= 1.0:
+            raise ValueError(f"ModelSettings.foreground_fraction: must lie in (0, 1], got {self.foreground_fraction}")
+        if self.truncation <= 0:
+            raise ValueError(f"ModelSettings.truncation: must be > 0 metres, got {self.truncation}")
+
+
+@dataclass
+class HybridModel:
+    """The hybrid object representation: closed coloured mesh with per-vertex uncertainty."""
+
+    mesh: ObjectMesh
+    """Mesh in the build views' object frame (metres), vertex colours, ``uncertainty`` (0 seen, 1 unseen)."""
+    normalization: Normalization
+    """Object frame -> the SDF's normalised cube."""
+    settings: ModelSettings
+    stats: dict
+    """Timings (``sdf_s``, ``mc_s``, ``colors_s``, ``uncertainty_s``, ``normalize_s``, ``total_s``), sizes, losses."""
+    view_info: list[dict] = field(default_factory=list)
+    """Per build view: ``name``, ``K``, ``pose``, ``weight``, ``size`` (saved in the JSON)."""
+    views: list = field(default_factory=list, repr=False)
+    """The build views themselves (in memory only, not saved)."""
+    network: SDFNetwork | None = field(default=None, repr=False)
+    """The trained SDF (in memory only, not saved)."""
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``folder/model.ply`` (colours + ``uncertainty``) and ``folder/model.json``."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.mesh.save_ply(folder / PLY_NAME)
+        meta = {
+            "format": "uapose-hybrid-model/1",
+            "normalization": self.normalization.to_dict(),
+            "settings": dataclasses.asdict(self.settings),
+            "stats": _jsonable(self.stats),
+            "views": _jsonable(self.view_info),
+        }
+        (folder / JSON_NAME).write_text(json.dumps(meta, indent=1))
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path) -> "HybridModel":
+        """Read a folder written by :meth:`save`."""
+        folder = Path(folder)
+        meta_path = folder / JSON_NAME
+        if not meta_path.is_file():
+            raise FileNotFoundError(f"{meta_path}: missing (not a saved hybrid model folder)")
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
+        known = {f.name for f in dataclasses.fields(ModelSettings)}
+        settings = ModelSettings(**{k: v for k, v in meta.get("settings", {}).items() if k in known})
+        return cls(mesh=load_mesh(folder / PLY_NAME), normalization=Normalization.from_dict(meta["normalization"]),
+                   settings=settings, stats=meta.get("stats", {}), view_info=meta.get("views", []))
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
+
+
+def _check_views(views, weights) -> None:
+    if not views:
+        raise ValueError("views: need at least one posed RGB-D view")
+    for i, v in enumerate(views):
+        for name in ("rgb", "depth", "mask", "K", "pose"):
+            if getattr(v, name, None) is None:
+                raise ValueError(f"views[{i}]: missing {name} (building a model needs rgb, depth, mask, K and pose)")
+        if v.rgb.dtype != np.uint8 or v.rgb.ndim != 3:
+            raise ValueError(f"views[{i}].rgb: expected (H, W, 3) uint8, got {v.rgb.shape} {v.rgb.dtype}")
+        if np.asarray(v.pose).shape != (4, 4):
+            raise ValueError(f"views[{i}].pose: expected (4, 4), got {np.asarray(v.pose).shape}")
+    if weights is not None and any(w < 0 for w in weights):
+        raise ValueError("weights: must be non-negative")
+
+
+def make_network(settings: ModelSettings) -> SDFNetwork:
+    """A freshly initialised SDF network, deterministic under ``settings.seed``."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(settings.seed)
+        gen = torch.Generator().manual_seed(settings.seed)
+        enc = GridEncoding(settings.levels, settings.base_resolution, settings.finest_resolution,
+                           settings.features_per_level, settings.log2_table_size, generator=gen)
+        return SDFNetwork(enc, settings.hidden, settings.feature_dim, settings.appearance_hidden,
+                          settings.prior_radius)
+
+
+def build_model(views: list, settings: ModelSettings | None = None, weights: list[float] | None = None,
+                progress: Callable[[str], None] | None = None, rasterizer=None) -> HybridModel:
+    """Train the SDF on ``views``, extract the closed coloured mesh, label seen / unseen vertices.
+
+    Args:
+        views: ``core.sequence.Frame`` list, each with rgb (H, W, 3) uint8, depth (H, W) metres,
+            mask (H, W) bool, K (3, 3) and pose (4, 4, object-to-camera). The mesh comes out in
+            the frame of these poses, in metres.
+        settings: :class:`ModelSettings` (paper defaults).
+        weights: optional per-view loss weight (e.g. lower for augmented views).
+        progress: called with one line of text per stage / logged training step.
+        rasterizer: for the uncertainty; default ``core.raster.get_rasterizer()``.
+    """
+    settings = settings or ModelSettings()
+    _check_views(views, weights)
+    say = progress or (lambda msg: None)
+    stats: dict = {"n_views": len(views)}
+    t0 = time.perf_counter()
+
+    norm = fit_normalization(views_point_cloud(views, seed=settings.seed), settings.margin)
+    bank = make_ray_bank(views, norm, weights, settings.ring_px)
+    stats["normalize_s"] = time.perf_counter() - t0
+    stats["n_foreground_pixels"] = int(len(bank.fg_view))
+    stats["n_background_pixels"] = int(len(bank.bg_view))
+    say(f"normalised: cube half side {norm.half_size_m * 100:.1f} cm, "
+        f"{len(bank.fg_view)} object / {len(bank.bg_view)} background pixels")
+
+    t = time.perf_counter()
+    net = make_network(settings)
+    gen = torch.Generator().manual_seed(settings.seed)
+
+    def on_step(step, total, rec):
+        say(f"sdf step {step + 1}/{total}: loss {rec['loss']:.4f} surface rmse {rec['surface_rmse_mm']:.2f} mm "
+            f"colour {rec['color']:.3f} empty {rec['empty']:.4f} eikonal {rec['eikonal']:.4f} "
+            f"({rec['elapsed_s']:.1f} s)")
+
+    train_stats = train_sdf(net, bank, norm, settings, gen, on_step)
+    stats["sdf_s"] = time.perf_counter() - t
+    stats["losses"] = train_stats["history"][-1] if train_stats["history"] else {}
+    stats["points_per_step"] = train_stats["points_per_step"]
+
+    t = time.perf_counter()
+    volume = sdf_volume(net, settings.mc_resolution)
+    vertices, faces = marching_cubes(volume, norm)
+    stats["mc_s"] = time.perf_counter() - t
+    say(f"marching cubes: {len(vertices)} vertices, {len(faces)} faces ({stats['mc_s']:.1f} s)")
+
+    t = time.perf_counter()
+    colors = vertex_colors(net, norm, vertices, faces)
+    stats["colors_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    mesh = ObjectMesh(vertices, faces, colors)
+    mesh.uncertainty = compute_uncertainty(mesh, views, rasterizer, settings.visibility_tolerance)
+    stats["uncertainty_s"] = time.perf_counter() - t
+    stats["n_vertices"] = int(len(vertices))
+    stats["n_faces"] = int(len(faces))
+    stats["seen_fraction"] = mesh.seen_fraction
+    stats["total_s"] = time.perf_counter() - t0
+    say(f"uncertainty: {100 * mesh.seen_fraction:.0f}% of vertices seen; total {stats['total_s']:.1f} s")
+
+    w = weights if weights is not None else [1.0] * len(views)
+    info = [{"name": v.name, "K": np.asarray(v.K).tolist(), "pose": np.asarray(v.pose).tolist(),
+             "weight": float(wi), "size": list(v.depth.shape)} for v, wi in zip(views, w)]
+    return HybridModel(mesh, norm, settings, stats, info, list(views), net)

@@ -1,0 +1,292 @@
+"""Multi-resolution grid encoding (Instant-NGP style) with fused numba kernels and sparse updates.
+
+The paper (supp. A) uses 4 levels from resolution 16 to 128, 2 features per level and a hash
+table of 2^22 entries. A level of resolution ``r`` has ``(r + 1)^3`` grid vertices; whenever that
+fits in the table (true for every level up to r = 160 with 2^22 entries, so for all four paper
+levels) Instant-NGP indexes the level one-to-one, without hashing. We do the same: a level is
+dense when it fits and spatially hashed (``x*1 ^ y*2654435761 ^ z*805459861 mod T``, the
+Instant-NGP paper's hash) when it does not, so the paper's settings give exactly a dense grid.
+
+Why custom kernels: in plain torch the gather / ``index_add_`` over 8 corners x 4 levels and
+the dense Adam update of the whole table (about 5 M floats) dominate a training step. Here:
+
+- :func:`encode` (forward) is one fused, parallel numba loop (corner indices, trilinear weights
+  and the weighted sum in registers);
+- the backward pass scatters into a persistent gradient buffer and flags which table rows it
+  touched (one thread per level: levels own disjoint rows, so the sum order is fixed and
+  training is deterministic);
+- both visit the points in Morton order of their finest cell (:func:`spatial_order`), so
+  neighbouring points reuse cache lines of the table;
+- :class:`SparseGridAdam` updates only the touched rows. Skipping rows whose gradient is zero
+  is what Instant-NGP does too; untouched rows keep their moments (lazy Adam).
+
+Positions get no gradient: the eikonal term uses finite differences (see ``train.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+import torch
+
+# Instant-NGP's spatial hash primes (Mueller et al. 2022, eq. 4); the first is 1 for coherence.
+_PRIME_Y = 2654435761
+_PRIME_Z = 805459861
+
+
+@nb.njit(inline="always")
+def _cell(x, r):
+    """Lower cell corner and fraction of one normalised coordinate x in [-1, 1] at resolution r."""
+    p = (x * 0.5 + 0.5) * r
+    i = int(math.floor(p))
+    if i < 0:
+        i = 0
+    elif i > r - 1:
+        i = r - 1
+    f = p - i
+    if f < 0.0:
+        f = 0.0
+    elif f > 1.0:
+        f = 1.0
+    return i, f
+
+
+@nb.njit(inline="always")
+def _corner_index(ix, iy, iz, r, offset, hashed, size):
+    if hashed:
+        h = np.uint64(ix) ^ (np.uint64(iy) * np.uint64(_PRIME_Y)) ^ (np.uint64(iz) * np.uint64(_PRIME_Z))
+        return offset + np.int64(h % np.uint64(size))
+    return offset + ix + (r + 1) * (iy + (r + 1) * iz)
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
+def _encode_kernel(x, order, table, res, offsets, hashed, sizes, out):
+    n_points = x.shape[0]
+    n_levels = res.shape[0]
+    n_feat = table.shape[1]
+    for k in nb.prange(n_points):
+        n = order[k]
+        for lev in range(n_levels):
+            r = res[lev]
+            ix, fx = _cell(x[n, 0], r)
+            iy, fy = _cell(x[n, 1], r)
+            iz, fz = _cell(x[n, 2], r)
+            for f in range(n_feat):
+                out[n, lev * n_feat + f] = 0.0
+            for c in range(8):
+                cx = c & 1
+                cy = (c >> 1) & 1
+                cz = (c >> 2) & 1
+                w = (fx if cx else 1.0 - fx) * (fy if cy else 1.0 - fy) * (fz if cz else 1.0 - fz)
+                idx = _corner_index(ix + cx, iy + cy, iz + cz, r, offsets[lev], hashed[lev], sizes[lev])
+                for f in range(n_feat):
+                    out[n, lev * n_feat + f] += w * table[idx, f]
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
+def _scatter_kernel(x, order, grad_out, res, offsets, hashed, sizes, grad_table, touched):
+    """Accumulate d loss / d table into the first F columns of ``grad_table`` and flag the rows."""
+    n_points = x.shape[0]
+    n_levels = res.shape[0]
+    n_feat = grad_out.shape[1] // n_levels
+    for lev in nb.prange(n_levels):  # levels own disjoint rows: no races, fixed summation order
+        r = res[lev]
+        for k in range(n_points):
+            n = order[k]
+            ix, fx = _cell(x[n, 0], r)
+            iy, fy = _cell(x[n, 1], r)
+            iz, fz = _cell(x[n, 2], r)
+            for c in range(8):
+                cx = c & 1
+                cy = (c >> 1) & 1
+                cz = (c >> 2) & 1
+                w = (fx if cx else 1.0 - fx) * (fy if cy else 1.0 - fy) * (fz if cz else 1.0 - fz)
+                idx = _corner_index(ix + cx, iy + cy, iz + cz, r, offsets[lev], hashed[lev], sizes[lev])
+                touched[idx] = True
+                for f in range(n_feat):
+                    grad_table[idx, f] += w * grad_out[n, lev * n_feat + f]
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
+def _sparse_adam_kernel(table, state, touched, lr, beta1, beta2, eps, bc1, bc2):
+    """``state`` (rows, 3 F) holds per row [gradient, first moment, second moment]."""
+    n_feat = table.shape[1]
+    n_rows = table.shape[0]
+    n_blocks = (n_rows + 4095) // 4096
+    # rows in increasing order: the touched rows cluster near the surface, so this streams
+    for blk in nb.prange(n_blocks):
+        for idx in range(blk * 4096, min(n_rows, (blk + 1) * 4096)):
+            if not touched[idx]:
+                continue
+            for f in range(n_feat):
+                g = state[idx, f]
+                m = beta1 * state[idx, n_feat + f] + (1.0 - beta1) * g
+                v = beta2 * state[idx, 2 * n_feat + f] + (1.0 - beta2) * g * g
+                state[idx, n_feat + f] = m
+                state[idx, 2 * n_feat + f] = v
+                table[idx, f] -= lr * (m / bc1) / (math.sqrt(v / bc2) + eps)
+                state[idx, f] = 0.0
+            touched[idx] = False
+
+
+@nb.njit(cache=True)
+def _spread_bits(v):
+    v = v & 0x3FF
+    v = (v | (v << 16)) & 0x030000FF
+    v = (v | (v << 8)) & 0x0300F00F
+    v = (v | (v << 4)) & 0x030C30C3
+    v = (v | (v << 2)) & 0x09249249
+    return v
+
+
+@nb.njit(cache=True)
+def _morton_keys(x, r):
+    keys = np.empty(x.shape[0], np.int64)
+    for n in range(x.shape[0]):
+        ix, _ = _cell(x[n, 0], r)
+        iy, _ = _cell(x[n, 1], r)
+        iz, _ = _cell(x[n, 2], r)
+        keys[n] = _spread_bits(ix) | (_spread_bits(iy) << 1) | (_spread_bits(iz) << 2)
+    return keys
+
+
+def spatial_order(x: np.ndarray, resolution: int = 128) -> np.ndarray:
+    """(N,) int64 permutation visiting points (N, 3) in Morton (Z-curve) order of their grid cell.
+
+    Gathering table rows in this order reuses cache lines between neighbouring points; in
+    random ray order almost every corner of the finer levels is a cache miss.
+    """
+    return np.argsort(_morton_keys(x, min(int(resolution), 1024)), kind="stable")
+
+
+def level_resolutions(levels: int, base_resolution: int, finest_resolution: int) -> list[int]:
+    """Per-level grid resolutions, geometric from ``base`` to ``finest`` (16, 32, 64, 128 by default)."""
+    if levels < 1 or base_resolution < 1 or finest_resolution < base_resolution:
+        raise ValueError(f"grid levels: need levels >= 1 and 1 <= base <= finest, got {levels}, "
+                         f"{base_resolution}, {finest_resolution}")
+    if levels == 1:
+        return [int(base_resolution)]
+    growth = (finest_resolution / base_resolution) ** (1.0 / (levels - 1))
+    return [int(round(base_resolution * growth**lev)) for lev in range(levels)]
+
+
+class _EncodeFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, anchor: torch.Tensor, encoding: "GridEncoding") -> torch.Tensor:  # type: ignore[override]
+        xn = x.detach().numpy()
+        order = spatial_order(xn, encoding.resolutions[-1])
+        out = encoding.encode_numpy(xn, order)
+        ctx.encoding = encoding
+        ctx.order = order
+        ctx.save_for_backward(x)
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):  # type: ignore[override]
+        (x,) = ctx.saved_tensors
+        ctx.encoding.accumulate_grad(x.detach().numpy(), grad_out.contiguous().numpy(), ctx.order)
+        return None, torch.zeros_like(ctx.encoding.anchor), None
+
+
+class GridEncoding(torch.nn.Module):
+    """Multi-resolution trilinear feature grid over the normalised cube [-1, 1]^3.
+
+    Input (N, 3) float32 points, output (N, levels * features). The table is a plain tensor
+    (not an ``nn.Parameter``): its gradient lives in :attr:`grad` (a view of :attr:`state`) and
+    is consumed by :class:`SparseGridAdam`, which only touches the rows that received gradient.
+    """
+
+    def __init__(self, levels: int = 4, base_resolution: int = 16, finest_resolution: int = 128,
+                 features: int = 2, log2_table_size: int = 22, init_scale: float = 1e-4,
+                 generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.resolutions = level_resolutions(levels, base_resolution, finest_resolution)
+        self.features = int(features)
+        table_size = 2 ** int(log2_table_size)
+        sizes, hashed = [], []
+        for r in self.resolutions:
+            dense = (r + 1) ** 3
+            sizes.append(min(dense, table_size))
+            hashed.append(dense > table_size)
+        self.res = np.asarray(self.resolutions, np.int64)
+        self.sizes = np.asarray(sizes, np.int64)
+        self.hashed = np.asarray(hashed, np.bool_)
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)
+        n_rows = int(self.sizes.sum())
+        table = (torch.rand(n_rows, self.features, generator=generator) * 2 - 1) * init_scale
+        self.register_buffer("table", table.float().contiguous())
+        # Per row [gradient, Adam first moment, Adam second moment], interleaved so that the
+        # backward scatter and the optimiser step touch one cache line per row, not three.
+        self.state = np.zeros((n_rows, 3 * self.features), np.float32)
+        self._touched = np.zeros(n_rows, np.bool_)
+        # An empty tensor that requires grad, so autograd calls our backward even though the
+        # table itself is not an autograd leaf (its gradient goes to ``self.grad``).
+        self.anchor = torch.zeros(0, requires_grad=True)
+
+    @property
+    def out_dim(self) -> int:
+        return len(self.resolutions) * self.features
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.sizes.sum())
+
+    def encode_numpy(self, x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) float32 in [-1, 1] -> (N, out_dim) float32 (no autograd).
+
+        ``order`` (N,) is the processing order (a permutation, e.g. :func:`spatial_order`); it
+        changes speed only, never the result.
+        """
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"x: expected (N, 3) points, got {x.shape}")
+        if order is None:
+            order = spatial_order(x, self.resolutions[-1])
+        out = np.empty((len(x), self.out_dim), np.float32)
+        _encode_kernel(x, order, self.table.numpy(), self.res, self.offsets, self.hashed, self.sizes, out)
+        return out
+
+    def accumulate_grad(self, x: np.ndarray, grad_out: np.ndarray, order: np.ndarray | None = None) -> None:
+        """Add d loss / d table of points ``x`` (N, 3) with output gradient (N, out_dim)."""
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if order is None:
+            order = spatial_order(x, self.resolutions[-1])
+        _scatter_kernel(x, order, np.ascontiguousarray(grad_out, np.float32), self.res, self.offsets,
+                        self.hashed, self.sizes, self.state, self._touched)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, 3) -> (N, out_dim); differentiable with respect to the table only."""
+        if x.dtype != torch.float32:
+            x = x.float()
+        return _EncodeFunction.apply(x.contiguous(), self.anchor, self)
+
+    @property
+    def grad(self) -> np.ndarray:
+        """(rows, F) accumulated d loss / d table since the last optimiser step."""
+        return self.state[:, :self.features]
+
+    @property
+    def n_touched(self) -> int:
+        """Table rows with gradient waiting for the next optimiser step."""
+        return int(np.count_nonzero(self._touched))
+
+
+class SparseGridAdam:
+    """Adam on the rows of a :class:`GridEncoding` table that received gradient this step."""
+
+    def __init__(self, encoding: GridEncoding, lr: float = 1e-2, betas: tuple[float, float] = (0.9, 0.99),
+                 eps: float = 1e-15) -> None:
+        self.encoding = encoding
+        self.lr = float(lr)
+        self.betas = (float(betas[0]), float(betas[1]))
+        self.eps = float(eps)
+        self.t = 0  # the moments live in encoding.state
+
+    def step(self) -> None:
+        """Apply one update and clear the accumulated gradient."""
+        self.t += 1
+        b1, b2 = self.betas
+        e = self.encoding
+        _sparse_adam_kernel(e.table.numpy(), e.state, e._touched, self.lr, b1, b2, self.eps, 1.0 - b1**self.t, 1.0 - b2**self.t)

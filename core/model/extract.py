@@ -1,0 +1,108 @@
+"""Mesh extraction: SDF on a grid -> marching cubes (scikit-image) -> main component -> colours.
+
+The SDF is sampled on a ``resolution``^3 node grid over the normalised cube and padded with
+one layer of "outside" values, so every surface closes at the latest at the cube boundary
+(SPEC: the mesh is closed; unseen parts exist as surface with u = 1). Only the largest
+connected component is kept (drops interior bubbles and stray sheets).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .network import SDFNetwork
+from .normalize import Normalization
+
+
+@torch.no_grad()
+def sdf_volume(net: SDFNetwork, resolution: int, chunk: int = 1 << 18) -> np.ndarray:
+    """(R, R, R) float32 SDF at nodes ``linspace(-1, 1, R)`` along x, y, z (index order i, j, k)."""
+    if resolution < 8:
+        raise ValueError(f"resolution: need at least 8 grid nodes per axis, got {resolution}")
+    axis = torch.linspace(-1.0, 1.0, resolution)
+    out = np.empty(resolution**3, np.float32)
+    # one z-slab block at a time keeps memory flat
+    gy, gz = torch.meshgrid(axis, axis, indexing="ij")
+    yz = torch.stack([gy.reshape(-1), gz.reshape(-1)], 1)
+    rows_per_chunk = max(1, chunk // len(yz))
+    for i0 in range(0, resolution, rows_per_chunk):
+        xs = axis[i0:i0 + rows_per_chunk]
+        pts = torch.cat([xs.repeat_interleave(len(yz))[:, None], yz.repeat(len(xs), 1)], 1)
+        out[i0 * len(yz):(i0 + len(xs)) * len(yz)] = net.sdf(pts).numpy()
+    return out.reshape(resolution, resolution, resolution)
+
+
+def _largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(vertices)
+    a = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+    b = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
+    graph = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n))
+    n_comp, labels = connected_components(graph, directed=False)
+    if n_comp <= 1:
+        return vertices, faces
+    face_label = labels[faces[:, 0]]
+    best = np.bincount(face_label, minlength=n_comp).argmax()
+    keep_faces = faces[face_label == best]
+    used = np.unique(keep_faces)
+    remap = np.full(n, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return vertices[used], remap[keep_faces]
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume enclosed by a closed mesh; positive when faces are counter-clockwise seen from outside."""
+    tri = vertices[faces].astype(np.float64)
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) unit area-weighted vertex normals (outward for a counter-clockwise mesh)."""
+    tri = vertices[faces].astype(np.float64)
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    vn = np.zeros((len(vertices), 3))
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+
+
+def marching_cubes(volume: np.ndarray, norm: Normalization) -> tuple[np.ndarray, np.ndarray]:
+    """Closed zero level set of ``volume`` (from :func:`sdf_volume`) in object-frame metres.
+
+    Returns (V, 3) float32 vertices and (F, 3) int32 counter-clockwise faces of the largest
+    component.
+    """
+    from skimage.measure import marching_cubes as sk_marching_cubes
+
+    r = volume.shape[0]
+    padded = np.pad(volume, 1, mode="constant", constant_values=max(float(volume.max()), 1.0))
+    if not (padded.min() < 0.0 < padded.max()):
+        raise ValueError("SDF has no zero crossing on the grid: training found no surface")
+    step = 2.0 / (r - 1)
+    verts, faces, _, _ = sk_marching_cubes(padded, level=0.0, spacing=(step, step, step))
+    verts = verts - 1.0 - step  # undo the padding: node 1 of the padded grid is x = -1
+    verts, faces = _largest_component(verts, faces.astype(np.int64))
+    if signed_volume(verts, faces) < 0:
+        faces = faces[:, ::-1]
+    return norm.to_object(verts).astype(np.float32), np.ascontiguousarray(faces, dtype=np.int32)
+
+
+@torch.no_grad()
+def vertex_colors(net: SDFNetwork, norm: Normalization, vertices: np.ndarray, faces: np.ndarray,
+                  chunk: int = 1 << 16) -> np.ndarray:
+    """(V, 3) uint8 colour of each vertex from the appearance network.
+
+    The view direction is the inward normal: the colour as seen looking straight at the
+    surface (every build view is roughly so for the parts it sees best).
+    """
+    xn = torch.from_numpy(norm.to_normalized(vertices).astype(np.float32))
+    d = torch.from_numpy(-vertex_normals(vertices, faces).astype(np.float32))
+    out = np.empty((len(vertices), 3), np.uint8)
+    for i in range(0, len(xn), chunk):
+        _, f = net.geometry_forward(xn[i:i + chunk].clamp(-1, 1).contiguous())
+        c = net.color(f, d[i:i + chunk])
+        out[i:i + chunk] = np.clip(np.round(c.numpy() * 255.0), 0, 255).astype(np.uint8)
+    return out
