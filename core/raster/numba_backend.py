@@ -462,13 +462,16 @@ class NumbaRasterizer:
         if n and len(prep.faces):
             # one pose gains nothing from the thread pool (and pays its wake-up)
             kernel = _render_parallel if n > 1 else _render_serial
-            kernel(
-                prep.vertices, prep.faces, prep.face_index, prep.colors, prep.uncertainty,
-                prep.vertex_normals, np.ascontiguousarray(K), np.ascontiguousarray(poses[:, :3, :3]),
-                np.ascontiguousarray(poses[:, :3, 3]), height, width, cull, self.znear,
-                self.normals == "flat", do_rgb, do_unc, do_nrm,
-                depth, fid, mask, rgb, unc, nrm,
-            )
+            # small chunks handed out as threads free up: a thread that the OS pauses (other
+            # processes on the same cores) does not hold back half of the batch
+            with nb.parallel_chunksize(4):
+                kernel(
+                    prep.vertices, prep.faces, prep.face_index, prep.colors, prep.uncertainty,
+                    prep.vertex_normals, np.ascontiguousarray(K), np.ascontiguousarray(poses[:, :3, :3]),
+                    np.ascontiguousarray(poses[:, :3, 3]), height, width, cull, self.znear,
+                    self.normals == "flat", do_rgb, do_unc, do_nrm,
+                    depth, fid, mask, rgb, unc, nrm,
+                )
         else:
             fid[:] = -1
         return RenderOutput(
