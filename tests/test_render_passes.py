@@ -156,3 +156,31 @@ def test_smooth_edges_touches_only_silhouettes():
     np.testing.assert_array_equal(out[7:13, 12:18], 200)  # object interior unchanged
     np.testing.assert_array_equal(out[:3], 0)  # far background unchanged
     assert 0 < out[5, 15, 0] < 200 and 0 < out[4, 15, 0] < 200  # both sides of the edge blended
+
+
+def test_glb_and_ply_render_like_the_obj(mustard, tmp_path):
+    # The same scan as GLB (texture kept) and as a vertex-coloured PLY renders the same geometry,
+    # and the GLB the same texture.
+    import trimesh
+
+    from uapose.render.assets import load_textured_mesh
+    from uapose.render.views import render_views
+
+    tm = trimesh.load(MUSTARD, process=False, force="mesh")
+    glb = tmp_path / "mustard.glb"
+    tm.export(glb)
+    ply = tmp_path / "mustard.ply"
+    colored = tm.copy()
+    colored.visual = tm.visual.to_color()
+    colored.export(ply)
+    g = load_textured_mesh(glb)
+    assert g.texture is not None and g.uv is not None
+    views = {p: render_views(p, n=2, width=80, height=60) for p in (MUSTARD, glb, ply)}
+    for p in (glb, ply):
+        for a, b in zip(views[MUSTARD], views[p]):
+            np.testing.assert_allclose(a.pose, b.pose, atol=1e-6)
+            assert (a.mask ^ b.mask).sum() <= 3
+    obj_rgb = views[MUSTARD][0].rgb.astype(int)
+    m = views[MUSTARD][0].mask
+    assert np.abs(views[glb][0].rgb.astype(int) - obj_rgb)[m].mean() < 3
+    assert np.abs(views[ply][0].rgb.astype(int) - obj_rgb)[m].mean() < 25  # per-face colours
