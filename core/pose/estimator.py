@@ -1,0 +1,193 @@
+"""The pose engine: first-frame registration from N_v x N_in hypotheses, and tracking (SPEC section 3).
+
+``register(frame)``: hypotheses -> refine each (``iters_register`` iterations) -> score ->
+uncertainty filters (T_u, T_s) -> best, or the unfiltered best flagged ``low_confidence``.
+``track(frame, prev_pose)``: the previous pose is the only hypothesis, refined ``iters_track``
+times, then measured (seen IoU, uncertainty rate) for the completion logic.
+
+A bad frame (no mask, empty mask, no valid depth in the mask) gives a :class:`PoseResult` with
+that ``status`` instead of an exception: ``pose`` is None from ``register`` and the previous pose
+from ``track``, and the metrics are NaN (unknown, so a ``seen_iou < T`` test stays False).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..mesh import ObjectMesh
+from ..raster import get_rasterizer
+from .hypotheses import first_frame_hypotheses
+from .observation import FRAME_OK, check_frame, prepare_observation
+from .refiner import Refiner, RenderCompareRefiner, check_poses, crop_intrinsics_batch, model_arrays
+from .scorer import RenderCompareScorer, Scorer, ScoreDetails
+from .selection import Selection, select_pose
+from .settings import PoseSettings
+
+
+@dataclass
+class PoseResult:
+    """The outcome of registering or tracking one frame."""
+
+    pose: np.ndarray | None
+    """(4, 4) object-to-camera estimate; None when registration had nothing to work with."""
+    score: float = float("nan")
+    """Score of the chosen hypothesis (scorer units; higher is better)."""
+    seen_iou: float = float("nan")
+    """IoU of the seen part of the rendered model with the observed mask (SPEC section 2)."""
+    uncertainty_rate: float = float("nan")
+    """Fraction of the rendered model that is unseen (SPEC section 2)."""
+    low_confidence: bool = False
+    """True when no hypothesis passed the T_u / T_s filters and the unfiltered best was used."""
+    status: str = FRAME_OK
+    """"ok", or why the frame could not be used: "no_mask", "empty_mask", "no_depth"."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds per stage: hypotheses, refine, score, select, total."""
+    n_hypotheses: int = 0
+    n_kept: int = 0
+    """Hypotheses that passed the uncertainty filters."""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == FRAME_OK
+
+
+def confidence_details(rasterizer, model: ObjectMesh, frame, poses: np.ndarray, size: int,
+                       margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Uncertainty rate and seen IoU through ``core.confidence`` (for scorers without ``evaluate``).
+
+    Returns ((N,) uncertainty rate, (N,) seen IoU), measured in crops around each pose.
+    """
+    from ..confidence import confidence, crop_masks
+
+    m = model_arrays(model)
+    Kc = crop_intrinsics_batch(frame.K, poses, m.center, m.radius, size, margin)
+    r = rasterizer.render(model, Kc, poses, size, size, maps=("uncertainty",))
+    test = crop_masks(frame.mask, frame.K, Kc, size, size)
+    return confidence(r, test)
+
+
+class PoseEstimator:
+    """Registration and tracking of one object model.
+
+    Args:
+        model: the object model (``core.mesh.ObjectMesh``: vertex colours and uncertainty).
+        settings: :class:`PoseSettings` (the paper's protocol by default).
+        refiner: used on the first frame (default :class:`RenderCompareRefiner` at ``refine_size``).
+        scorer: ranks hypotheses (default :class:`RenderCompareScorer`).
+        track_refiner: used when tracking (default: a render-and-compare refiner at
+            ``track_size``, or ``refiner`` when one was given).
+    """
+
+    def __init__(self, model: ObjectMesh, settings: PoseSettings | None = None, refiner: Refiner | None = None,
+                 scorer: Scorer | None = None, track_refiner: Refiner | None = None) -> None:
+        self.settings = settings or PoseSettings()
+        s = self.settings
+        self._rasterizer = get_rasterizer(s.rasterizer)
+        self.refiner: Refiner = refiner or RenderCompareRefiner(s, s.refine_size, self._rasterizer)
+        self.track_refiner: Refiner = track_refiner or (
+            refiner if refiner is not None else RenderCompareRefiner(s, s.track_size, self._rasterizer))
+        self.scorer: Scorer = scorer or RenderCompareScorer(s, self._rasterizer)
+        self.model = model
+        self.set_model(model)
+
+    def set_model(self, model: ObjectMesh) -> None:
+        """Swap the object model (the online loop rebuilds it); later calls use the new one."""
+        if not isinstance(model, ObjectMesh):
+            raise TypeError(f"model: expected core.mesh.ObjectMesh, got {type(model).__name__}")
+        if len(model.faces) == 0:
+            raise ValueError("model: has no faces")
+        self.model = model
+
+    # ------------------------------------------------------------------ helpers
+
+    def _details(self, obs, poses: np.ndarray) -> ScoreDetails:
+        if isinstance(self.scorer, RenderCompareScorer):
+            return self.scorer.evaluate(self.model, obs, poses)
+        score = np.asarray(self.scorer.score(self.model, obs, poses), dtype=np.float64).reshape(-1)
+        if score.size != len(poses):
+            raise ValueError(f"scorer.score: returned {score.size} scores for {len(poses)} poses")
+        unc, seen = confidence_details(self._rasterizer, self.model, obs, poses, self.settings.score_size,
+                                       self.settings.crop_margin)
+        nan = np.full(len(poses), np.nan)
+        return ScoreDetails(score, nan, nan, nan, seen, unc, np.zeros(len(poses), np.int64))
+
+    def _bad_frame(self, frame) -> str:
+        return check_frame(frame, self.settings.min_valid_pixels)
+
+    # ------------------------------------------------------------------ API
+
+    def register(self, frame) -> PoseResult:
+        """First-frame pose from the N_v x N_in hypotheses (see the module docstring).
+
+        Args:
+            frame: a ``core.sequence.Frame`` (rgb, depth, K, mask).
+        """
+        t0 = time.perf_counter()
+        s = self.settings
+        status = self._bad_frame(frame)
+        if status != FRAME_OK:
+            return PoseResult(None, status=status, low_confidence=True,
+                              timings={"total": time.perf_counter() - t0})
+        obs = prepare_observation(frame, s.photo_blur)
+        m = model_arrays(self.model)
+        hyps = first_frame_hypotheses(obs.depth, obs.mask, obs.K, m.center, m.radius, s.n_views, s.n_inplane,
+                                      s.init_depth_offset)
+        if hyps is None:
+            return PoseResult(None, status="no_depth", low_confidence=True,
+                              timings={"total": time.perf_counter() - t0})
+        t1 = time.perf_counter()
+        n_hyp = len(hyps)
+        if s.prune_keep > 0 and s.prune_keep < n_hyp and s.prune_after < s.iters_register:
+            # Optional speed-up (off by default; changes the paper's 504 x 5 protocol): refine all
+            # for prune_after iterations, keep the prune_keep best-scoring, refine those further.
+            P = self.refiner.refine(self.model, obs, hyps, s.prune_after)
+            keep = np.argsort(-self._details(obs, P).score, kind="stable")[: s.prune_keep]
+            P = self.refiner.refine(self.model, obs, P[keep], s.iters_register - s.prune_after)
+        else:
+            P = self.refiner.refine(self.model, obs, hyps, s.iters_register)
+        t2 = time.perf_counter()
+        d = self._details(obs, P)
+        t3 = time.perf_counter()
+        sel: Selection = select_pose(d.score, d.seen_iou, d.uncertainty_rate, s.t_u, s.t_s)
+        i = sel.index
+        t4 = time.perf_counter()
+        return PoseResult(
+            pose=P[i].copy(), score=float(d.score[i]), seen_iou=float(d.seen_iou[i]),
+            uncertainty_rate=float(d.uncertainty_rate[i]), low_confidence=sel.low_confidence, status=FRAME_OK,
+            timings={"hypotheses": t1 - t0, "refine": t2 - t1, "score": t3 - t2, "select": t4 - t3,
+                     "total": t4 - t0},
+            n_hypotheses=n_hyp, n_kept=int(sel.kept.sum()))
+
+    def track(self, frame, prev_pose: np.ndarray) -> PoseResult:
+        """Pose of ``frame`` refined from the previous frame's pose (the only hypothesis).
+
+        Args:
+            frame: a ``core.sequence.Frame``.
+            prev_pose: (4, 4) the previous estimate.
+        """
+        t0 = time.perf_counter()
+        s = self.settings
+        prev = check_poses(prev_pose, "prev_pose")
+        if len(prev) != 1:
+            raise ValueError(f"prev_pose: expected one (4, 4) pose, got {len(prev)}")
+        status = self._bad_frame(frame)
+        if status != FRAME_OK:
+            return PoseResult(prev[0].copy(), status=status, low_confidence=True,
+                              timings={"total": time.perf_counter() - t0})
+        obs = prepare_observation(frame, s.photo_blur)
+        t1 = time.perf_counter()
+        P = self.track_refiner.refine(self.model, obs, prev, s.iters_track)
+        t2 = time.perf_counter()
+        d = self._details(obs, P)
+        t3 = time.perf_counter()
+        sel = select_pose(d.score, d.seen_iou, d.uncertainty_rate, s.t_u, s.t_s)
+        t4 = time.perf_counter()
+        return PoseResult(
+            pose=P[0].copy(), score=float(d.score[0]), seen_iou=float(d.seen_iou[0]),
+            uncertainty_rate=float(d.uncertainty_rate[0]), low_confidence=sel.low_confidence, status=FRAME_OK,
+            timings={"prepare": t1 - t0, "refine": t2 - t1, "score": t3 - t2, "select": t4 - t3,
+                     "total": t4 - t0},
+            n_hypotheses=1, n_kept=int(sel.kept.sum()))

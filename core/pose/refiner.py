@@ -1,0 +1,177 @@
+"""Pose refinement: the :class:`Refiner` interface and the training-free render-and-compare default.
+
+The paper refines with FoundationPose's network (paper section 3.3); its weights cannot be had
+here (SPEC section 5), so :class:`RenderCompareRefiner` does what the network learnt to do, by
+optimisation: per iteration it renders every hypothesis once on a crop around it, turns the
+rendered pixels into model surface points (with normal and intensity), and runs a few robust
+Gauss-Newton / Levenberg-Marquardt steps that re-associate those points with the frame by
+projection (projective association), on three terms:
+
+- depth: point-to-plane distance to the observed point at the same pixel (Huber, outliers beyond
+  ``depth_reject`` dropped); it fixes translation and most of the rotation;
+- photometric: normalised intensity of the frame (blurred, gain/offset-free) minus the model's
+  vertex intensity, through the image gradient; it fixes what geometry cannot (a textured
+  cylinder's rotation about its axis);
+- silhouette: the observed mask's signed distance at rendered contour points (and at rendered
+  points outside the mask), so that poses with little depth overlap still move the right way;
+  skipped where an occluder stands in front of the model.
+
+Each step is clipped (``max_rot_step``, ``max_trans_step``), non-finite updates are dropped and
+rotations stay orthonormal. Any learned refiner can replace this one by implementing
+:class:`Refiner`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..camera import check_intrinsics
+from ..mesh import ObjectMesh
+from ..raster import get_rasterizer
+from ..se3 import orthonormalize
+from .kernels import refine_batch
+from .observation import Observation, prepare_observation
+from .settings import PoseSettings
+
+
+@runtime_checkable
+class Refiner(Protocol):
+    """Improves a batch of poses of ``model`` against one frame."""
+
+    def refine(self, model: ObjectMesh, frame, poses: np.ndarray, iterations: int) -> np.ndarray:
+        """Refined poses.
+
+        Args:
+            model: the object model (vertex colours and uncertainty).
+            frame: a ``core.sequence.Frame`` (rgb, depth, K, mask) or a prepared ``Observation``.
+            poses: (N, 4, 4) object-to-camera hypotheses.
+            iterations: refinement iterations (the paper: 5 on the first frame, 2 when tracking).
+
+        Returns:
+            (N, 4, 4) refined poses, finite, with orthonormal rotations.
+        """
+        ...
+
+
+@dataclass
+class ModelArrays:
+    """What the kernels read of a model, computed once per model."""
+
+    mesh: ObjectMesh
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int32
+    face_normals: np.ndarray  # (F, 3) float64 unit, object frame (0 for degenerate faces)
+    gray: np.ndarray  # (V,) float64 intensity in [0, 1]
+    center: np.ndarray  # (3,) bounding-box centre
+    radius: float  # bounding-sphere radius about the centre
+
+
+def model_arrays(mesh: ObjectMesh) -> ModelArrays:
+    """Per-model arrays of the kernels (face normals, vertex intensity, centre, radius)."""
+    v = mesh.vertices.astype(np.float64)
+    f = mesh.faces
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(length > 1e-20, n / np.maximum(length, 1e-20), 0.0)
+    c = mesh.colors.astype(np.float64) / 255.0
+    gray = 0.299 * c[:, 0] + 0.587 * c[:, 1] + 0.114 * c[:, 2]
+    return ModelArrays(mesh, v, np.ascontiguousarray(f), np.ascontiguousarray(n), gray, mesh.center, mesh.radius)
+
+
+class ModelCache:
+    """Keeps :class:`ModelArrays` of the last model seen (the online loop swaps models now and then)."""
+
+    def __init__(self) -> None:
+        self._arrays: ModelArrays | None = None
+
+    def get(self, mesh: ObjectMesh) -> ModelArrays:
+        a = self._arrays
+        if a is None or a.mesh is not mesh or a.vertices.shape[0] != mesh.vertices.shape[0]:
+            self._arrays = a = model_arrays(mesh)
+        return a
+
+
+def check_poses(poses: np.ndarray, name: str = "poses") -> np.ndarray:
+    """(N, 4, 4) float64 finite poses; raises ``ValueError`` naming ``name`` otherwise."""
+    P = np.asarray(poses, dtype=np.float64)
+    if P.ndim == 2:
+        P = P[None]
+    if P.ndim != 3 or P.shape[1:] != (4, 4):
+        raise ValueError(f"{name}: expected (N, 4, 4), got {np.shape(poses)}")
+    if not np.all(np.isfinite(P)):
+        raise ValueError(f"{name}: contains non-finite values")
+    return P
+
+
+def crop_intrinsics_batch(K: np.ndarray, poses: np.ndarray, center: np.ndarray, radius: float,
+                          size: int, margin: float) -> np.ndarray:
+    """(N, 3, 3) intrinsics of square ``size`` x ``size`` crops around each pose's projected centre.
+
+    The crop side is the projected bounding-sphere diameter times ``margin`` (SPEC section 7
+    windows: pixel ``u`` of the frame maps to ``(u + 0.5 - x0) * size / side - 0.5``).
+    """
+    K = check_intrinsics(K)
+    pc = poses[:, :3, :3] @ center + poses[:, :3, 3]
+    z = np.maximum(pc[:, 2], 1e-3)
+    u = K[0, 0] * pc[:, 0] / z + K[0, 2]
+    v = K[1, 1] * pc[:, 1] / z + K[1, 2]
+    side = 2.0 * radius * margin * max(K[0, 0], K[1, 1]) / z
+    x0 = u - side / 2 + 0.5
+    y0 = v - side / 2 + 0.5
+    s = size / side
+    A = np.zeros((len(poses), 3, 3))
+    A[:, 0, 0] = s
+    A[:, 1, 1] = s
+    A[:, 0, 2] = (0.5 - x0) * s - 0.5
+    A[:, 1, 2] = (0.5 - y0) * s - 0.5
+    A[:, 2, 2] = 1.0
+    return A @ K
+
+
+class RenderCompareRefiner:
+    """Training-free render-and-compare refiner (see the module docstring).
+
+    Args:
+        settings: the pose settings (term weights and scales, step limits, crop margin).
+        crop_size: side of the square refinement renders (default ``settings.refine_size``).
+        rasterizer: a ``core.raster.Rasterizer`` (default ``get_rasterizer(settings.rasterizer)``).
+    """
+
+    def __init__(self, settings: PoseSettings | None = None, crop_size: int | None = None, rasterizer=None) -> None:
+        self.settings = settings or PoseSettings()
+        self.crop_size = int(crop_size or self.settings.refine_size)
+        self.rasterizer = rasterizer or get_rasterizer(self.settings.rasterizer)
+        self._models = ModelCache()
+        self.last_inliers: np.ndarray | None = None
+        """(N,) depth inliers of the last Gauss-Newton step of the last call (diagnostics)."""
+
+    def _params(self) -> np.ndarray:
+        s = self.settings
+        return np.array([s.depth_scale, s.depth_reject, s.w_depth, s.sil_scale, s.w_sil, s.photo_scale,
+                         s.w_photo, s.lm_damping, math.radians(s.max_rot_step), s.max_trans_step, s.photo_gate])
+
+    def refine(self, model: ObjectMesh, frame, poses: np.ndarray, iterations: int) -> np.ndarray:
+        """(N, 4, 4) refined poses (see :class:`Refiner`)."""
+        P = check_poses(poses)
+        if iterations < 0:
+            raise ValueError(f"iterations: must be >= 0, got {iterations}")
+        obs: Observation = prepare_observation(frame, self.settings.photo_blur)
+        m = self._models.get(model)
+        s = self.settings
+        params = self._params()
+        inliers = np.zeros(len(P), np.int64)
+        for _ in range(iterations):
+            Kc = crop_intrinsics_batch(obs.K, P, m.center, m.radius, self.crop_size, s.crop_margin)
+            r = self.rasterizer.render(model, Kc, P, self.crop_size, self.crop_size, maps=())
+            P, inliers = refine_batch(
+                P, r.depth, r.face_ids, Kc, obs.K, m.vertices, m.faces, m.face_normals, m.gray, m.center,
+                obs.depth, obs.mask, obs.gray, obs.gray_grad, obs.sdf, obs.sdf_grad, (obs.roi[2], obs.roi[0]),
+                int(s.max_points), int(s.gn_steps), params)
+        self.last_inliers = inliers
+        P = P.copy()
+        P[:, :3, :3] = orthonormalize(P[:, :3, :3])
+        return P

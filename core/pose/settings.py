@@ -1,0 +1,78 @@
+"""Settings of the pose engine (SPEC section 3; paper section 3.3 and supp. B).
+
+One flat dataclass so that ``cli/_settings.py`` turns every field into a ``--flag`` with its
+help. The paper's protocol is the default: 42 x 12 = 504 hypotheses, 5 refinement iterations on
+the first frame and 2 on later frames, T_u = T_s = 0.5, every hypothesis refined fully (no pruning).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class PoseSettings:
+    """Hypotheses, refinement, scoring and selection settings of :class:`PoseEstimator`."""
+
+    # ---- hypotheses (paper: N_v = 42, N_in = 12)
+    n_views: int = field(default=42, metadata={"help": "N_v: icosphere viewpoints of the first-frame hypotheses"})
+    n_inplane: int = field(default=12, metadata={"help": "N_in: in-plane rotations per viewpoint"})
+    init_depth_offset: float = field(default=0.0, metadata={
+        "help": "hypothesis centre depth = median mask depth + this x model radius (0 = the paper's median depth)"})
+
+    # ---- refinement (paper: 5 iterations on the first frame, 2 when tracking)
+    iters_register: int = field(default=5, metadata={"help": "refinement iterations (renders) per hypothesis on the first frame"})
+    iters_track: int = field(default=2, metadata={"help": "refinement iterations per tracked frame"})
+    gn_steps: int = field(default=3, metadata={
+        "help": "Gauss-Newton steps per iteration (re-associating the rendered points; one render per iteration)"})
+    refine_size: int = field(default=64, metadata={"help": "crop side (pixels) of the refinement renders on the first frame"})
+    track_size: int = field(default=128, metadata={"help": "crop side (pixels) of the refinement renders when tracking"})
+    crop_margin: float = field(default=1.2, metadata={"help": "crop side = projected bounding-sphere diameter x this"})
+    max_points: int = field(default=1200, metadata={"help": "rendered surface points used per hypothesis and iteration (plus all contour points)"})
+    depth_scale: float = field(default=0.004, metadata={"help": "Huber scale (m) of the point-to-plane depth residual"})
+    depth_reject: float = field(default=0.04, metadata={"help": "depth associations further than this (m) are outliers"})
+    w_depth: float = field(default=1.0, metadata={"help": "weight of the point-to-plane depth term"})
+    sil_scale: float = field(default=2.0, metadata={"help": "Huber scale (pixels) of the silhouette (mask distance) residual"})
+    w_sil: float = field(default=1.0, metadata={"help": "weight of the silhouette term"})
+    photo_scale: float = field(default=0.5, metadata={"help": "Huber scale of the normalised-intensity residual"})
+    w_photo: float = field(default=0.3, metadata={"help": "weight of the photometric term"})
+    photo_gate: float = field(default=2.0, metadata={
+        "help": "photometric term only on points whose depth residual is below this x depth-scale"})
+    photo_blur: float = field(default=1.5, metadata={"help": "Gaussian sigma (pixels) of the observed intensity before its gradient"})
+    lm_damping: float = field(default=1e-3, metadata={"help": "Levenberg-Marquardt damping (fraction of the diagonal)"})
+    max_rot_step: float = field(default=12.0, metadata={"help": "largest rotation update per Gauss-Newton step (degrees)"})
+    max_trans_step: float = field(default=0.03, metadata={"help": "largest translation update per Gauss-Newton step (m)"})
+
+    # ---- scoring
+    score_size: int = field(default=96, metadata={"help": "crop side (pixels) of the scoring renders"})
+    score_depth_tol: float = field(default=0.01, metadata={"help": "depth inlier tolerance (m) of the score"})
+    score_w_depth: float = field(default=1.0, metadata={"help": "score weight of the depth-inlier overlap"})
+    score_w_iou: float = field(default=0.5, metadata={"help": "score weight of the mask IoU"})
+    score_w_color: float = field(default=1.0, metadata={"help": "score weight of the colour agreement (chromaticity correlation on depth inliers)"})
+    occlusion_aware: bool = field(default=True, metadata={
+        "help": "score, seen IoU and uncertainty rate skip rendered pixels hidden by an observed occluder (False: SPEC section 2 literally)"})
+
+    # ---- selection (paper: T_u = T_s = 0.5)
+    t_u: float = field(default=0.5, metadata={"help": "T_u: drop a hypothesis whose uncertainty rate exceeds this"})
+    t_s: float = field(default=0.5, metadata={"help": "T_s: drop a hypothesis whose seen IoU is below this"})
+
+    # ---- optional speed-ups that change the paper's protocol (off by default)
+    prune_keep: int = field(default=0, metadata={
+        "help": "0 = refine all hypotheses for every iteration (paper); K > 0 = after --prune-after iterations keep only the K best-scoring"})
+    prune_after: int = field(default=2, metadata={"help": "iterations before pruning (only with --prune-keep > 0)"})
+
+    # ---- frames
+    min_valid_pixels: int = field(default=30, metadata={"help": "a frame needs this many mask pixels with valid depth"})
+    rasterizer: str = field(default="auto", metadata={"help": "rasteriser backend (core.raster.get_rasterizer)"})
+
+    def __post_init__(self) -> None:
+        for name in ("n_views", "n_inplane", "gn_steps", "refine_size", "track_size", "score_size", "max_points"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PoseSettings.{name}: must be >= 1, got {getattr(self, name)}")
+        for name in ("iters_register", "iters_track", "prune_keep", "prune_after"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"PoseSettings.{name}: must be >= 0, got {getattr(self, name)}")
+        for name in ("depth_scale", "depth_reject", "sil_scale", "photo_scale", "crop_margin", "score_depth_tol",
+                     "max_rot_step", "max_trans_step"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PoseSettings.{name}: must be > 0, got {getattr(self, name)}")
