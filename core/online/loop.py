@@ -262,6 +262,8 @@ class OnlineRunner:
         self._pending: BackgroundBuild | None = None
         self._pending_t0 = 0.0
         self._csv: FramesCsvWriter | None = None
+        self._loader = None
+        self._ahead = None
         self._prepared = False
         self._closed = False
         self.status = "created"
@@ -338,7 +340,7 @@ class OnlineRunner:
         t0 = time.perf_counter()
         applied = self._poll_background(i)
 
-        frame = self.seq[i]
+        frame = self._load(i)
         if frame.mask is None and self._prev_pose is not None:
             frame.mask = projected_mask(self.model, frame.K, self._prev_pose, frame.depth, self._rasterizer)
         tp = time.perf_counter()
@@ -395,6 +397,20 @@ class OnlineRunner:
         self.records.append(rec)
         self.index += 1
         return rec
+
+    def _load(self, i: int) -> Frame:
+        """Frame ``i``, read ahead in a worker thread (PNG decoding releases the GIL) while ``i - 1`` runs."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        ahead = self._ahead
+        frame = ahead[1].result() if ahead is not None and ahead[0] == i else self.seq[i]
+        if i + 1 < self.n_frames:
+            if self._loader is None:
+                self._loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uapose-read")
+            self._ahead = (i + 1, self._loader.submit(self.seq.__getitem__, i + 1))
+        else:
+            self._ahead = None
+        return frame
 
     def _rebuild_views(self) -> tuple[list[Frame], list[int]]:
         """The fixed views plus the sampled pool frames; and the sampled frames' sequence indices."""
@@ -480,6 +496,8 @@ class OnlineRunner:
             self.model.save_ply(self.run_dir / "model" / "final.ply")
         if self._csv is not None:
             self._csv.close()
+        if self._loader is not None:
+            self._loader.shutdown(wait=True, cancel_futures=True)
         self.status = "done" if complete else "cancelled"
         self._closed = True
         return self._write_summary()
