@@ -390,3 +390,29 @@ def test_crop_masks_matches_crop_image_and_slicing():
     assert (got[1] != crop_image(full, K640, windows[1])).mean() < 0.002
     # crop columns u <= 39 look up original x <= -0.75, left of the image: False
     assert not got[2][:, :40].any() and got[2][:, 40:].mean() > 0.4
+
+
+def test_recycled_output_buffers_never_alias_live_arrays():
+    """Output buffers are recycled between calls: arrays still referenced must keep their values."""
+    mesh = ObjectMesh(*icosphere(0.05, 2))
+    r = get_rasterizer()
+    T = np.stack([pose(np.eye(3), [0.0, 0.0, 0.3 + 0.01 * i]) for i in range(40)])
+    first = r.render(mesh, K640, T, 120, 160)
+    kept = first.depth[3]  # a view: the buffer must stay ours while it lives
+    snapshot = kept.copy()
+    fid_address = first.face_ids.ctypes.data
+    del first
+    recycled = False
+    for shift in (0.05, 0.1):
+        moved = T.copy()
+        moved[:, 0, 3] += shift
+        again = r.render(mesh, K640, moved, 120, 160)
+        assert not np.shares_memory(again.depth, kept)
+        assert np.array_equal(kept, snapshot)
+        recycled |= again.face_ids.ctypes.data == fid_address
+        del again
+    assert recycled, "the face-id buffer of the deleted render was not reused (test exercises nothing)"
+    # a recycled buffer holds no stale pixels: an empty render is all zeros / -1
+    empty = r.render(mesh, K640, np.stack([pose(np.eye(3), [0.0, 0.0, -1.0])] * 40), 120, 160)
+    assert not empty.mask.any() and (empty.face_ids == -1).all() and not empty.depth.any()
+    assert not empty.rgb.any() and not empty.uncertainty.any() and not empty.normals.any()

@@ -189,7 +189,7 @@ def _render_one(
     flat_normals, do_rgb, do_unc, do_normals,
     depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out,
 ):
-    """Render pose ``n`` into slice ``n`` of the outputs (depth/rgb/unc/normals arrive zeroed)."""
+    """Render pose ``n`` into slice ``n`` of the outputs (every pixel of every output is written)."""
     n_vert = verts.shape[0]
     n_face = faces.shape[0]
     fx = Ks[n, 0, 0]
@@ -269,20 +269,26 @@ def _render_one(
                     izb[v, u] = iz
                     fidl[v, u] = f
 
-    # 3. resolve: face ids everywhere; depth, mask and the optional maps of the winning face on
-    # covered pixels only (the other outputs arrive zeroed)
+    # 3. resolve: every output pixel is written once (outputs may be recycled buffers), the maps
+    # of the winning face on covered pixels, zeros elsewhere
     fid = fid_out[n]
     dep = depth_out[n]
     msk = mask_out[n]
-    for v in range(height):
-        if v < vmin or v > vmax:
-            fid[v, :] = -1
-            continue
+    # clear the pose's slices at memset speed (they stay in cache), then fill covered pixels
+    fid[:, :] = -1
+    dep[:, :] = 0.0
+    msk[:, :] = False
+    if do_rgb:
+        rgb_out[n] = 0
+    if do_unc:
+        unc_out[n] = False
+    if do_normals:
+        nrm_out[n] = 0.0
+    for v in range(vmin, vmax + 1):
         py = float(v)
         for u in range(width):
             f = fidl[v, u]
             if f < 0:
-                fid[v, u] = -1
                 continue
             fid[v, u] = face_index[f]
             px = float(u)
@@ -334,6 +340,10 @@ def _render_one(
                     nrm_out[n, v, u, 0] = nx / norm
                     nrm_out[n, v, u, 1] = ny / norm
                     nrm_out[n, v, u, 2] = nz / norm
+                else:
+                    nrm_out[n, v, u, 0] = 0.0
+                    nrm_out[n, v, u, 1] = 0.0
+                    nrm_out[n, v, u, 2] = 0.0
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
@@ -358,6 +368,85 @@ def _render_serial(
         _render_one(n, verts, faces, face_index, colors, unc, vnormals, Ks, Rs, ts, height, width, cull,
                     znear, flat_normals, do_rgb, do_unc, do_normals,
                     depth_out, fid_out, mask_out, rgb_out, unc_out, nrm_out)
+
+
+# ----------------------------------------------------------------------------------------------
+# output buffers
+
+
+class _Lease:
+    """Numpy-visible view of a pooled buffer; when the last array using it dies, it goes back.
+
+    Arrays made from a lease (and every view of them) keep the lease as their ``base``, so the
+    buffer returns to the pool only when nothing refers to it any more: no aliasing.
+    """
+
+    def __init__(self, pool: "_BufferPool", raw: np.ndarray, shape: tuple[int, ...], dtype) -> None:
+        self._pool = pool
+        self._raw = raw
+        self.__array_interface__ = {
+            "shape": tuple(shape), "typestr": np.dtype(dtype).str, "data": (raw.ctypes.data, False), "version": 3,
+        }
+
+    def __del__(self) -> None:
+        try:
+            self._pool.give_back(self._raw)
+        except Exception:  # interpreter shutdown
+            pass
+
+
+class _BufferPool:
+    """Recycles large output buffers between renders.
+
+    A batch of 504 160x160 renders with every map is about 320 MB; touching that much fresh
+    memory (page faults, the kernel zeroing pages) costs more than rasterising it, so released
+    buffers are kept (up to ``max_free_bytes``) and handed out again for the next call.
+    """
+
+    def __init__(self, max_free_bytes: int = 768 << 20, min_bytes: int = 1 << 20) -> None:
+        self.max_free_bytes = max_free_bytes
+        self.min_bytes = min_bytes
+        self._free: dict[int, list[np.ndarray]] = {}
+        self._free_bytes = 0
+
+    def empty(self, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """An uninitialised array of ``shape`` and ``dtype``, recycled when possible."""
+        dtype = np.dtype(dtype)
+        nbytes = int(np.prod(shape)) * dtype.itemsize
+        if nbytes < self.min_bytes:
+            return np.empty(shape, dtype)
+        bucket = self._free.get(nbytes)
+        raw = None
+        while bucket:
+            try:
+                raw = bucket.pop()
+            except IndexError:  # emptied by another thread
+                break
+            self._free_bytes -= nbytes
+            break
+        if raw is None:
+            raw = np.empty(nbytes, np.uint8)
+        return np.asarray(_Lease(self, raw, shape, dtype))
+
+    def give_back(self, raw: np.ndarray) -> None:
+        if self._free_bytes + raw.nbytes > self.max_free_bytes:
+            # make room: drop other sizes first (a caller changed batch or crop size)
+            for size in list(self._free):
+                while self._free.get(size) and self._free_bytes + raw.nbytes > self.max_free_bytes:
+                    self._free[size].pop()
+                    self._free_bytes -= size
+            if self._free_bytes + raw.nbytes > self.max_free_bytes:
+                return
+        self._free.setdefault(raw.nbytes, []).append(raw)
+        self._free_bytes += raw.nbytes
+
+    def clear(self) -> None:
+        """Release every kept buffer to the system."""
+        self._free.clear()
+        self._free_bytes = 0
+
+
+_POOL = _BufferPool()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -452,13 +541,14 @@ class NumbaRasterizer:
         cull = self.cull_sign(mesh)
         do_rgb, do_unc, do_nrm = ("rgb" in maps), ("uncertainty" in maps), ("normals" in maps)
 
-        # zeroed outputs (lazily zeroed pages): the kernel writes covered pixels only
-        depth = np.zeros((n, height, width), np.float32)
-        fid = np.empty((n, height, width), np.int32)
-        mask = np.zeros((n, height, width), np.bool_)
-        rgb = np.zeros((n, height, width, 3) if do_rgb else (1, 1, 1, 3), np.uint8)
-        unc = np.zeros((n, height, width) if do_unc else (1, 1, 1), np.bool_)
-        nrm = np.zeros((n, height, width, 3) if do_nrm else (1, 1, 1, 3), np.float32)
+        # recycled buffers (see _BufferPool): fresh pages cost more than the render itself
+        shape = (n, height, width)
+        depth = _POOL.empty(shape, np.float32)
+        fid = _POOL.empty(shape, np.int32)
+        mask = _POOL.empty(shape, np.bool_)
+        rgb = _POOL.empty(shape + (3,) if do_rgb else (1, 1, 1, 3), np.uint8)
+        unc = _POOL.empty(shape if do_unc else (1, 1, 1), np.bool_)
+        nrm = _POOL.empty(shape + (3,) if do_nrm else (1, 1, 1, 3), np.float32)
         if n and len(prep.faces):
             # one pose gains nothing from the thread pool (and pays its wake-up)
             kernel = _render_parallel if n > 1 else _render_serial
@@ -473,7 +563,9 @@ class NumbaRasterizer:
                     depth, fid, mask, rgb, unc, nrm,
                 )
         else:
-            fid[:] = -1
+            for a in (depth, mask, rgb, unc, nrm):
+                a[...] = 0
+            fid[...] = -1
         return RenderOutput(
             depth=depth, mask=mask, face_ids=fid,
             rgb=rgb if do_rgb else None,
