@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from uapose.core.mesh import ObjectMesh
 from uapose.core.run_folder import FramesCsvWriter
@@ -108,3 +109,28 @@ def write_run(root: Path, names: list[str], n: int | None = None) -> Path:
     (root / "summary.json").write_text(json.dumps({"n_rebuild": len(rebuilds), "rebuilds": rebuilds,
                                                    "status": "done", "n_frames": n}))
     return root
+
+
+@pytest.fixture(scope="module")
+def addon(tmp_path_factory):
+    """The add-on registered in this process (once, whoever registered it first), an empty file,
+    and the add-on's user folder in a temporary place; unregistered afterwards."""
+    import os
+
+    import bpy
+
+    import uapose
+
+    old = os.environ.get("UAPOSE_USER_DIR")
+    os.environ["UAPOSE_USER_DIR"] = str(tmp_path_factory.mktemp("user"))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    if not hasattr(bpy.types.Scene, "uapose"):
+        uapose.register()
+    yield
+    if hasattr(bpy.types.Scene, "uapose"):
+        uapose.unregister()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    if old is None:
+        os.environ.pop("UAPOSE_USER_DIR", None)
+    else:
+        os.environ["UAPOSE_USER_DIR"] = old

@@ -23,7 +23,6 @@ for EEVEE / Cycles.
 
 from __future__ import annotations
 
-import hashlib
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,7 +111,8 @@ def ensure_model_material():
     if mat is not None:
         return mat
     mat = bpy.data.materials.new(MATERIAL)
-    mat.use_nodes = True
+    if mat.node_tree is None:  # Blender < 5 creates materials without nodes
+        mat.use_nodes = True
     nt = mat.node_tree
     nodes, links = nt.nodes, nt.links
     bsdf = next(n for n in nodes if n.type == "BSDF_PRINCIPLED")
@@ -205,8 +205,15 @@ class SyncResult:
     """(frame shown from, file) of each model added."""
 
 
-def _file_digest(path: Path) -> str:
-    return hashlib.sha1(path.read_bytes()).hexdigest()
+def _load_geometry(path: Path):
+    """Vertices and faces of a mesh file, without its materials (the wireframe needs no colours;
+    sampling a scan's texture would cost seconds)."""
+    import trimesh
+
+    m = trimesh.load(path, process=False, force="mesh", skip_materials=True)
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise ValueError(f"{path}: no triangle mesh in the file")
+    return m
 
 
 class ResultsScene:
@@ -231,7 +238,7 @@ class ResultsScene:
         self.ground_truth = None
         self._keyed: set[int] = set()
         self._last_quat = None
-        self._models: list[tuple[int, str, str]] = []  # (frame, path, digest)
+        self._models: list[tuple[int, str, str]] = []  # (frame, path, label)
         self._rows = 0
 
     # -------------------------------------------------------------- objects
@@ -319,15 +326,16 @@ class ResultsScene:
         path = self.seq.model_path
         if path is not None:
             try:
-                self._add_gt_mesh(load_mesh(path))
+                self._add_gt_mesh(_load_geometry(path))
             except (ValueError, FileNotFoundError) as e:
                 print(f"uapose: ground-truth mesh {path} not shown: {e}")
 
-    def _add_gt_mesh(self, m: ObjectMesh) -> None:
+    def _add_gt_mesh(self, m) -> None:
+        """``m``: anything with (V, 3) ``vertices`` and (F, 3) ``faces`` (drawn as a wireframe)."""
         if self.ground_truth is None or any(o.get("uapose_role") == "gt_mesh" for o in self.coll.objects):
             return
         me = bpy.data.meshes.new(GT_MESH)
-        me.from_pydata(m.vertices.astype(np.float64), [], m.faces.astype(np.int64))
+        me.from_pydata(np.asarray(m.vertices, np.float64), [], np.asarray(m.faces, np.int64))
         obj = self._new_object(GT_MESH, me, "gt_mesh", parent=self.ground_truth)
         obj.display_type = "WIRE"
         obj.color = GT_COLOR
