@@ -42,17 +42,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
 
 
-def _median_time(fn, repeats: int, warmup: int) -> tuple[float, object]:
+_CPU: dict[str, float] = {}
+
+
+def _median_time(fn, repeats: int, warmup: int, name: str = "") -> tuple[float, object]:
+    """Median wall seconds of ``fn()`` after ``warmup`` calls; the median CPU seconds (all
+    threads) go to ``_CPU[name]`` (under load from other processes, wall time overstates)."""
     import numpy as np
 
     out = None
     for _ in range(warmup):
         out = fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
+        out = None  # release the previous result first, as a caller in a loop would
+        c = time.process_time()
         t = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    if name:
+        _CPU[name] = float(np.median(cpu))
     return float(np.median(times)), out
 
 
@@ -107,30 +117,34 @@ def run(args: argparse.Namespace) -> int:
     raster.render(mesh, K, T[:1], 480, 640)
     print(f"first calls (compile or load the kernel cache): {time.perf_counter() - t0:.2f} s")
 
-    render504, out = _median_time(lambda: raster.render(mesh, Ks, T, s.crop, s.crop), s.repeats, s.warmup)
-    render_full, _ = _median_time(lambda: raster.render(mesh, K, T[:1], 480, 640), max(s.repeats, 20), s.warmup)
+    render504, out = _median_time(lambda: raster.render(mesh, Ks, T, s.crop, s.crop), s.repeats, s.warmup,
+                                  "render504")
+    render_full, _ = _median_time(lambda: raster.render(mesh, K, T[:1], 480, 640), max(s.repeats, 20), s.warmup,
+                                  "render_full")
 
     # test mask: the object at a pose of its own, full frame, then into every hypothesis' crop
     test_full = raster.render(mesh, K, _poses(mesh, 1, rng), 480, 640, maps=()).mask[0]
     test_full |= raster.render(mesh, K, T[:1], 480, 640, maps=()).mask[0]
     crop504, tests = _median_time(lambda: crop_masks(test_full, K, Ks, s.crop, s.crop), s.repeats, s.warmup)
-    maps504, (rate, iou) = _median_time(lambda: confidence(out, tests), s.repeats, s.warmup)
+    maps504, (rate, iou) = _median_time(lambda: confidence(out, tests), s.repeats, s.warmup, "maps504")
 
     # reference: trimesh ray casting of the same poses, on a subset of poses and pixels, scaled up
     ray_s, ray_note = _raycast_time(mesh, Ks, T, s, rng)
     ratio = ray_s / render504 if ray_s == ray_s else float("nan")
 
     rows = [
-        (f"render {s.poses} x {s.crop}x{s.crop}, all maps", render504, 0.25),
-        ("render 1 x 640x480, all maps", render_full, 0.010),
-        (f"uncertainty rate + seen IoU, {s.poses} poses", maps504, 0.030),
-        (f"(crop the test mask into {s.poses} crops)", crop504, None),
-        (f"trimesh ray cast, {s.poses} poses (scaled)", ray_s, None),
+        (f"render {s.poses} x {s.crop}x{s.crop}, all maps", render504, _CPU["render504"], 0.25),
+        ("render 1 x 640x480, all maps", render_full, _CPU["render_full"], 0.010),
+        (f"uncertainty rate + seen IoU, {s.poses} poses", maps504, _CPU["maps504"], 0.030),
+        (f"(crop the test mask into {s.poses} crops)", crop504, None, None),
+        (f"trimesh ray cast, {s.poses} poses (scaled)", ray_s, None, None),
     ]
-    print(f"\n{'what':<44} {'median':>10} {'target':>8}")
-    for name, v, target in rows:
+    print(f"\n{'what':<44} {'wall':>10} {'CPU':>10} {'target':>8}")
+    for name, v, cpu, target in rows:
         tgt = f"{target * 1e3:.0f} ms" if target else ""
-        print(f"{name:<44} {v * 1e3:>7.1f} ms {tgt:>8}")
+        cpu_s = f"{cpu * 1e3:7.1f} ms" if cpu is not None else ""
+        print(f"{name:<44} {v * 1e3:>7.1f} ms {cpu_s:>10} {tgt:>8}")
+    print("(medians; wall is what the targets mean, CPU sums all threads)")
     print(f"raycast_ratio (trimesh / ours): {ratio:.0f}x  [{ray_note}]")
     print(f"coverage {out.mask.mean():.3f} of crop pixels; mean uncertainty rate {rate.mean():.2f}, "
           f"mean seen IoU {iou.mean():.3f}")
@@ -140,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         "maps504_s": maps504,
         "raycast_ratio": ratio,
         "cropmasks504_s": crop504,
+        "cpu_s": dict(_CPU),
         "raycast504_s": ray_s,
         "raycast_note": ray_note,
         "settings": asdict(s),
