@@ -427,3 +427,27 @@ def test_user_dir_fallback_outside_an_extension(addon, tmp_path, monkeypatch):
     monkeypatch.setenv("UAPOSE_USER_DIR", str(tmp_path / "u"))
     p = paths.user_dir("runs")
     assert p == tmp_path / "u" / "runs" and p.is_dir()
+
+
+def test_selected_object_is_exported_in_its_own_frame(addon, tmp_path, monkeypatch):
+    import trimesh
+
+    from uapose.uapose_addon.operators import _export_active_object
+
+    monkeypatch.setenv("UAPOSE_USER_DIR", str(tmp_path))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.mesh.primitive_cube_add(size=0.1, location=(1.0, 2.0, 3.0), rotation=(0.3, 0.2, 0.1))
+    obj = bpy.context.active_object
+    obj.name = "Box"
+    obj.scale = (1.0, 2.0, 1.0)  # set from a script: matrix_world is stale until an update
+    basis = _mat(obj.matrix_basis)
+    path = _export_active_object(bpy.context)
+    assert path == tmp_path / "meshes" / "Box" / "Box.obj"
+    m = trimesh.load(path, process=False, force="mesh")
+    local = np.array([v.co[:] for v in obj.data.vertices]) * np.array([1.0, 2.0, 1.0])
+    # The same corners as the object's own (scaled) vertices, not its world placement.
+    dist = np.linalg.norm(np.asarray(m.vertices)[:, None] - local[None], axis=-1)
+    assert dist.min(1).max() < 1e-5 and dist.min(0).max() < 1e-5
+    np.testing.assert_allclose(_mat(obj.matrix_basis), basis, atol=1e-6)  # placement restored
+    assert tuple(obj.scale) == pytest.approx((1.0, 2.0, 1.0))
+    assert obj.select_get()

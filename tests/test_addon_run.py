@@ -190,11 +190,13 @@ class ModalStandIn:
 
     modal = _op.modal
     cancel = _op.cancel
+    _start = _op._start
+    _new_job = _op._new_job
     _show = _op._show
     _end = _op._end
     _remove_timer = _op._remove_timer
 
-    def __init__(self, job, timer) -> None:
+    def __init__(self, job=None, timer=None) -> None:
         self._job, self._timer, self.reports = job, timer, []
 
     def report(self, kind, message) -> None:
@@ -229,6 +231,29 @@ def test_modal_operator_escape_cancels_and_cleans_up(job_setup):
     assert result == {"CANCELLED"} and op._timer is None and not pg.running
     assert "cancelled" in pg.status and op.reports[-1][0] == {"WARNING"}
     assert_consistent(job_setup.run, 3)
+
+
+def test_run_operator_execute_runs_to_the_end(addon, tmp_path, monkeypatch):
+    from uapose.uapose_addon import operators
+
+    made = []
+
+    def factory_for(pg, seq, run):
+        def factory(on_progress):
+            made.append(ScriptedRunner(seq, run, gated=False))
+            return made[-1]
+
+        return factory
+
+    monkeypatch.setattr(operators, "_make_runner_factory", factory_for)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    seq = D.write_sequence(tmp_path / "seq")
+    pg = bpy.context.scene.uapose
+    pg.sequence_dir, pg.run_dir = str(seq), str(tmp_path / "run")
+    assert bpy.ops.uapose.run() == {"FINISHED"}
+    assert made[0].closed_with is True and not pg.running and pg.progress == 1.0
+    assert pg.status == f"UA-Pose done: {D.N_FRAMES}/{D.N_FRAMES} frames in run"
+    assert_consistent(tmp_path / "run", D.N_FRAMES)
 
 
 def test_run_refuses_a_folder_that_holds_a_run(addon, tmp_path):
@@ -286,14 +311,30 @@ def test_run_operator_with_the_real_method(generated, tmp_path, monkeypatch):
 
     monkeypatch.setattr(operators, "method_settings", tiny)
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    pg = bpy.context.scene.uapose
+    ctx = bpy.context
+    pg = ctx.scene.uapose
     pg.sequence_dir, pg.run_dir = str(generated), str(tmp_path / "run")
     pg.sdf_steps, pg.mc_resolution = 8, 24
     pg.n_views, pg.n_inplane, pg.iters_register, pg.iters_track = 6, 2, 1, 1
-    assert bpy.ops.uapose.run() == {"FINISHED"}
+    # What invoke() does, then Blender's timer events: the real method in the worker thread.
+    op = ModalStandIn()
+    op._job = op._start(ctx, threaded=True)
+    op._timer = ctx.window_manager.event_timer_add(0.1, window=ctx.window)
+    assert op._job.threaded and pg.running
+    timer = SimpleNamespace(type="TIMER", value="NOTHING")
+    import time
+
+    t0 = time.perf_counter()
+    result = {"RUNNING_MODAL"}
+    while result == {"RUNNING_MODAL"}:
+        time.sleep(0.02)
+        result = op.modal(ctx, timer)
+        assert time.perf_counter() - t0 < 240
+    assert result == {"FINISHED"}, op.reports
     run = tmp_path / "run"
-    assert sorted(p.name for p in (run / "poses").glob("*.txt")) == [f"{i:06d}.txt" for i in range(3)]
-    assert _keyed_frames() == [0, 1, 2] and len(pg.frames) == 3
+    posed = sorted(int(p.stem) for p in (run / "poses").glob("*.txt"))  # a frame can end without a pose
+    assert 0 in posed and _keyed_frames() == posed
+    assert [r.frame for r in pg.frames] == [0, 1, 2]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["status"] == "done" and summary["settings"]["model"]["steps"] == 8
     models = _models()

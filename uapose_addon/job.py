@@ -149,7 +149,12 @@ class RunJob:
         stage, fraction = self._stage
         self.state.stage = f"{stage} {100 * fraction:.0f}%" if stage and 0.0 < fraction < 1.0 else ""
         # Only frames the runner has finished writing (done) are read from the RUN folder.
-        self.results.sync(upto=self.state.done)
+        try:
+            self.results.sync(upto=self.state.done)
+        except ReferenceError:  # the user deleted the results objects meanwhile: stop, keep the files
+            self.state.error = self.state.error or "the results scene was removed during the run"
+            self.cancel()
+            return self.worker_done
         return stopped
 
     def finish(self, timeout: float | None = None) -> JobState:
@@ -167,8 +172,11 @@ class RunJob:
             self.runner.close()
         except Exception as e:
             self.state.error = self.state.error or f"{type(e).__name__}: {e}"
-        self.results.sync(upto=self.state.done)
-        self.results.finish()
+        try:
+            self.results.sync(upto=self.state.done)
+            self.results.finish()
+        except ReferenceError:
+            pass  # the RUN folder is complete; Load Run shows it again
         self.state.finished = True
         self._closed = True
         return self.state

@@ -88,6 +88,10 @@ class UAPOSE_OT_load_run(bpy.types.Operator):
     bl_label = "Load Run"
     bl_options = {"REGISTER", "UNDO"}
 
+    @classmethod
+    def poll(cls, context):
+        return not context.scene.uapose.running  # a run in progress owns the results scene
+
     def execute(self, context):
         from ..core.sequence import SequenceError
         from .scene import load_results
@@ -134,12 +138,13 @@ def _export_active_object(context) -> Path:
     path = folder / f"{name}.obj"
     import mathutils
 
-    saved = obj.matrix_world.copy()
+    saved = obj.matrix_basis.copy()  # its own channels: restoring them never bakes a parent in
     selection = [o for o in context.view_layer.objects if o.select_get()]
     try:
-        # The object's own frame (its scale kept, its placement dropped) becomes the sequence's
-        # object frame, so the ground-truth poses refer to the mesh as modelled.
-        _, _, scale = saved.decompose()
+        # The object's own frame (its world scale kept, its placement dropped) becomes the
+        # sequence's object frame, so the ground-truth poses refer to the mesh as modelled.
+        context.view_layer.update()  # matrix_world may be stale after edits from a script
+        _, _, scale = obj.matrix_world.decompose()
         obj.matrix_world = mathutils.Matrix.Diagonal((*scale, 1.0))
         for o in selection:
             o.select_set(False)
@@ -149,10 +154,11 @@ def _export_active_object(context) -> Path:
                               export_materials=True, path_mode="COPY", export_colors=True, export_uv=True,
                               forward_axis="Y", up_axis="Z", global_scale=1.0)
     finally:
-        obj.matrix_world = saved
+        obj.matrix_basis = saved
         obj.select_set(False)
         for o in selection:
             o.select_set(True)
+        context.view_layer.update()
     return path
 
 
@@ -186,14 +192,10 @@ class UAPOSE_OT_generate_sequence(bpy.types.Operator):
             else:
                 stem = Path(values.get("mesh", "mustard")).stem
                 values["out"] = str(user_dir("sequences") / f"{stem}-{values['motion']}-{time.strftime('%Y%m%d-%H%M%S')}")
-            values["quiet"] = True
+            values["quiet"] = False  # per-frame progress on the console (Blender is busy meanwhile)
             settings = SynthSettings(**values)
             t0 = time.perf_counter()
-            context.window_manager.progress_begin(0, 1)
-            try:
-                out = synthesize(settings)
-            finally:
-                context.window_manager.progress_end()
+            out = synthesize(settings)
         except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as e:
             return _fail(self, pg, f"Generate: {e}")
         pg.sequence_dir = str(out)
