@@ -3,7 +3,17 @@
 Callers pass per-pose intrinsics, so crops are just intrinsics: build them with
 ``core.camera.crop_intrinsics`` / ``object_window`` (a 160x160 crop around each hypothesis
 renders with that crop's K).
-"""
+
+Conventions every backend keeps (``tests/test_raster.py`` checks them; ``docs/rasteriser.md``):
+
+- A face covers pixel ``(u, v)`` when the point ``(u, v)`` (pixel centres on integers, SPEC 7)
+  lies inside or on its projected triangle; the nearest face wins (z-buffer). Depth is planar z.
+- Colours, uncertainty and normals interpolate perspective-correctly over the visible face.
+- Uncertainty map: a pixel is uncertain when the interpolated vertex uncertainty (0 seen,
+  1 unseen) is >= 0.5; False outside the mask.
+- Back faces: culled only where that cannot change the image (closed, consistently oriented
+  meshes); other meshes render two-sided, with normals flipped towards the camera.
+
 
 from __future__ import annotations
 
