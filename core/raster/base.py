@@ -13,7 +13,7 @@ Conventions every backend keeps (``tests/test_raster.py`` checks them; ``docs/ra
   1 unseen) is >= 0.5; False outside the mask.
 - Back faces: culled only where that cannot change the image (closed, consistently oriented
   meshes); other meshes render two-sided, with normals flipped towards the camera.
-
+"""
 
 from __future__ import annotations
 
