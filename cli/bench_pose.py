@@ -62,9 +62,17 @@ def ensure_sequence(cache: Path, obj: str, obj_index: int, motion: str, motion_i
         return out
     from ..render.synth import SynthSettings, synthesize
 
+    import shutil
+
     print(f"bench-pose: rendering {out.name} ({frames} frames, Blender; cached for later runs)", flush=True)
-    synthesize(SynthSettings(out=str(out), mesh=str(ycb_mesh(obj)), frames=frames, motion=motion,
+    # Render into a side folder and rename when complete, so an interrupted run never leaves a
+    # half-written sequence that a later run would take for a finished one.
+    part = out.with_name(out.name + ".partial")
+    shutil.rmtree(part, ignore_errors=True)
+    synthesize(SynthSettings(out=str(part), mesh=str(ycb_mesh(obj)), frames=frames, motion=motion,
                              seed=SEQUENCE_SEED + 10 * obj_index + motion_index, quiet=True))
+    shutil.rmtree(out, ignore_errors=True)
+    part.rename(out)
     return out
 
 
@@ -150,9 +158,10 @@ def run(args: argparse.Namespace) -> int:
         est = PoseEstimator(model, settings)
         points = model.vertices.astype(np.float64)
         print(f"bench-pose: {obj} ({len(model.faces)} faces)", flush=True)
-        # Warm-up: numba compiles (or loads its cache) on the first call; keep it out of the medians.
+        # Warm-up: numba compiles (or loads its cache) on the first calls; keep it out of the medians.
         t0 = time.perf_counter()
         est.track(seqs[0][0], seqs[0][0].pose)
+        est.register(seqs[0][0])
         print(f"  warm-up {time.perf_counter() - t0:.1f} s", flush=True)
         row: dict = {}
         if not args.no_register:
