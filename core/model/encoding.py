@@ -10,13 +10,11 @@ Instant-NGP paper's hash) when it does not, so the paper's settings give exactly
 Why custom kernels: in plain torch the gather / ``index_add_`` over 8 corners x 4 levels and
 the dense Adam update of the whole table (about 5 M floats) dominate a training step. Here:
 
-- :func:`encode` (forward) is one fused, parallel numba loop (corner indices, trilinear weights
-  and the weighted sum in registers);
+- the forward pass is one fused, parallel numba loop (corner indices, trilinear weights and the
+  weighted sum in registers, the 8 corners written out: 3x faster than a loop over corners);
 - the backward pass scatters into a persistent gradient buffer and flags which table rows it
   touched (one thread per level: levels own disjoint rows, so the sum order is fixed and
   training is deterministic);
-- both visit the points in Morton order of their finest cell (:func:`spatial_order`), so
-  neighbouring points reuse cache lines of the table;
 - :class:`SparseGridAdam` updates only the touched rows. Skipping rows whose gradient is zero
   is what Instant-NGP does too; untouched rows keep their moments (lazy Adam).
 
@@ -54,59 +52,92 @@ def _cell(x, r):
 
 
 @nb.njit(inline="always")
-def _corner_index(ix, iy, iz, r, offset, hashed, size):
+def _hash(ix, iy, iz, offset, size):
+    h = np.uint64(ix) ^ (np.uint64(iy) * np.uint64(_PRIME_Y)) ^ (np.uint64(iz) * np.uint64(_PRIME_Z))
+    return offset + np.int64(h % np.uint64(size))
+
+
+@nb.njit(inline="always")
+def _corners(x0, x1, x2, r, offset, hashed, size):
+    """Table rows and trilinear weights of the 8 cell corners around one point at one level.
+
+    Corner k has offsets (k & 1, k >> 1 & 1, k >> 2 & 1) along (x, y, z). Written out (no
+    loop, no per-corner branch): this is what makes the kernels compute-light.
+    """
+    ix, fx = _cell(x0, r)
+    iy, fy = _cell(x1, r)
+    iz, fz = _cell(x2, r)
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    wyz00 = gy * gz
+    wyz10 = fy * gz
+    wyz01 = gy * fz
+    wyz11 = fy * fz
     if hashed:
-        h = np.uint64(ix) ^ (np.uint64(iy) * np.uint64(_PRIME_Y)) ^ (np.uint64(iz) * np.uint64(_PRIME_Z))
-        return offset + np.int64(h % np.uint64(size))
-    return offset + ix + (r + 1) * (iy + (r + 1) * iz)
+        i0 = _hash(ix, iy, iz, offset, size)
+        i1 = _hash(ix + 1, iy, iz, offset, size)
+        i2 = _hash(ix, iy + 1, iz, offset, size)
+        i3 = _hash(ix + 1, iy + 1, iz, offset, size)
+        i4 = _hash(ix, iy, iz + 1, offset, size)
+        i5 = _hash(ix + 1, iy, iz + 1, offset, size)
+        i6 = _hash(ix, iy + 1, iz + 1, offset, size)
+        i7 = _hash(ix + 1, iy + 1, iz + 1, offset, size)
+    else:
+        sy = r + 1
+        sz = sy * sy
+        i0 = offset + ix + sy * iy + sz * iz
+        i1 = i0 + 1
+        i2 = i0 + sy
+        i3 = i2 + 1
+        i4 = i0 + sz
+        i5 = i4 + 1
+        i6 = i4 + sy
+        i7 = i6 + 1
+    return (i0, i1, i2, i3, i4, i5, i6, i7,
+            gx * wyz00, fx * wyz00, gx * wyz10, fx * wyz10, gx * wyz01, fx * wyz01, gx * wyz11, fx * wyz11)
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
-def _encode_kernel(x, order, table, res, offsets, hashed, sizes, out):
+def _encode_kernel(x, table, res, offsets, hashed, sizes, out):
     n_points = x.shape[0]
     n_levels = res.shape[0]
     n_feat = table.shape[1]
-    for k in nb.prange(n_points):
-        n = order[k]
+    for n in nb.prange(n_points):
         for lev in range(n_levels):
-            r = res[lev]
-            ix, fx = _cell(x[n, 0], r)
-            iy, fy = _cell(x[n, 1], r)
-            iz, fz = _cell(x[n, 2], r)
+            c = _corners(x[n, 0], x[n, 1], x[n, 2], res[lev], offsets[lev], hashed[lev], sizes[lev])
             for f in range(n_feat):
-                out[n, lev * n_feat + f] = 0.0
-            for c in range(8):
-                cx = c & 1
-                cy = (c >> 1) & 1
-                cz = (c >> 2) & 1
-                w = (fx if cx else 1.0 - fx) * (fy if cy else 1.0 - fy) * (fz if cz else 1.0 - fz)
-                idx = _corner_index(ix + cx, iy + cy, iz + cz, r, offsets[lev], hashed[lev], sizes[lev])
-                for f in range(n_feat):
-                    out[n, lev * n_feat + f] += w * table[idx, f]
+                out[n, lev * n_feat + f] = (c[8] * table[c[0], f] + c[9] * table[c[1], f]
+                                            + c[10] * table[c[2], f] + c[11] * table[c[3], f]
+                                            + c[12] * table[c[4], f] + c[13] * table[c[5], f]
+                                            + c[14] * table[c[6], f] + c[15] * table[c[7], f])
+
+
+@nb.njit(inline="always")
+def _add_row(grad_table, touched, idx, w, grad_out, n, base, n_feat):
+    touched[idx] = True
+    for f in range(n_feat):
+        grad_table[idx, f] += w * grad_out[n, base + f]
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
-def _scatter_kernel(x, order, grad_out, res, offsets, hashed, sizes, grad_table, touched):
+def _scatter_kernel(x, grad_out, res, offsets, hashed, sizes, grad_table, touched):
     """Accumulate d loss / d table into the first F columns of ``grad_table`` and flag the rows."""
     n_points = x.shape[0]
     n_levels = res.shape[0]
     n_feat = grad_out.shape[1] // n_levels
     for lev in nb.prange(n_levels):  # levels own disjoint rows: no races, fixed summation order
-        r = res[lev]
-        for k in range(n_points):
-            n = order[k]
-            ix, fx = _cell(x[n, 0], r)
-            iy, fy = _cell(x[n, 1], r)
-            iz, fz = _cell(x[n, 2], r)
-            for c in range(8):
-                cx = c & 1
-                cy = (c >> 1) & 1
-                cz = (c >> 2) & 1
-                w = (fx if cx else 1.0 - fx) * (fy if cy else 1.0 - fy) * (fz if cz else 1.0 - fz)
-                idx = _corner_index(ix + cx, iy + cy, iz + cz, r, offsets[lev], hashed[lev], sizes[lev])
-                touched[idx] = True
-                for f in range(n_feat):
-                    grad_table[idx, f] += w * grad_out[n, lev * n_feat + f]
+        for n in range(n_points):
+            c = _corners(x[n, 0], x[n, 1], x[n, 2], res[lev], offsets[lev], hashed[lev], sizes[lev])
+            base = lev * n_feat
+            _add_row(grad_table, touched, c[0], c[8], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, c[1], c[9], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, c[2], c[10], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, c[3], c[11], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, c[4], c[12], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, c[5], c[13], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, c[6], c[14], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, c[7], c[15], grad_out, n, base, n_feat)
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
@@ -131,36 +162,6 @@ def _sparse_adam_kernel(table, state, touched, lr, beta1, beta2, eps, bc1, bc2):
             touched[idx] = False
 
 
-@nb.njit(cache=True)
-def _spread_bits(v):
-    v = v & 0x3FF
-    v = (v | (v << 16)) & 0x030000FF
-    v = (v | (v << 8)) & 0x0300F00F
-    v = (v | (v << 4)) & 0x030C30C3
-    v = (v | (v << 2)) & 0x09249249
-    return v
-
-
-@nb.njit(cache=True)
-def _morton_keys(x, r):
-    keys = np.empty(x.shape[0], np.int64)
-    for n in range(x.shape[0]):
-        ix, _ = _cell(x[n, 0], r)
-        iy, _ = _cell(x[n, 1], r)
-        iz, _ = _cell(x[n, 2], r)
-        keys[n] = _spread_bits(ix) | (_spread_bits(iy) << 1) | (_spread_bits(iz) << 2)
-    return keys
-
-
-def spatial_order(x: np.ndarray, resolution: int = 128) -> np.ndarray:
-    """(N,) int64 permutation visiting points (N, 3) in Morton (Z-curve) order of their grid cell.
-
-    Gathering table rows in this order reuses cache lines between neighbouring points; in
-    random ray order almost every corner of the finer levels is a cache miss.
-    """
-    return np.argsort(_morton_keys(x, min(int(resolution), 1024)), kind="stable")
-
-
 def level_resolutions(levels: int, base_resolution: int, finest_resolution: int) -> list[int]:
     """Per-level grid resolutions, geometric from ``base`` to ``finest`` (16, 32, 64, 128 by default)."""
     if levels < 1 or base_resolution < 1 or finest_resolution < base_resolution:
@@ -175,18 +176,15 @@ def level_resolutions(levels: int, base_resolution: int, finest_resolution: int)
 class _EncodeFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor, anchor: torch.Tensor, encoding: "GridEncoding") -> torch.Tensor:  # type: ignore[override]
-        xn = x.detach().numpy()
-        order = spatial_order(xn, encoding.resolutions[-1])
-        out = encoding.encode_numpy(xn, order)
+        out = encoding.encode_numpy(x.detach().numpy())
         ctx.encoding = encoding
-        ctx.order = order
         ctx.save_for_backward(x)
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):  # type: ignore[override]
         (x,) = ctx.saved_tensors
-        ctx.encoding.accumulate_grad(x.detach().numpy(), grad_out.contiguous().numpy(), ctx.order)
+        ctx.encoding.accumulate_grad(x.detach().numpy(), grad_out.contiguous().numpy())
         return None, torch.zeros_like(ctx.encoding.anchor), None
 
 
@@ -233,27 +231,19 @@ class GridEncoding(torch.nn.Module):
     def n_rows(self) -> int:
         return int(self.sizes.sum())
 
-    def encode_numpy(self, x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
-        """(N, 3) float32 in [-1, 1] -> (N, out_dim) float32 (no autograd).
-
-        ``order`` (N,) is the processing order (a permutation, e.g. :func:`spatial_order`); it
-        changes speed only, never the result.
-        """
+    def encode_numpy(self, x: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 in [-1, 1] -> (N, out_dim) float32 (no autograd)."""
         x = np.ascontiguousarray(x, dtype=np.float32)
         if x.ndim != 2 or x.shape[1] != 3:
             raise ValueError(f"x: expected (N, 3) points, got {x.shape}")
-        if order is None:
-            order = spatial_order(x, self.resolutions[-1])
         out = np.empty((len(x), self.out_dim), np.float32)
-        _encode_kernel(x, order, self.table.numpy(), self.res, self.offsets, self.hashed, self.sizes, out)
+        _encode_kernel(x, self.table.numpy(), self.res, self.offsets, self.hashed, self.sizes, out)
         return out
 
-    def accumulate_grad(self, x: np.ndarray, grad_out: np.ndarray, order: np.ndarray | None = None) -> None:
+    def accumulate_grad(self, x: np.ndarray, grad_out: np.ndarray) -> None:
         """Add d loss / d table of points ``x`` (N, 3) with output gradient (N, out_dim)."""
         x = np.ascontiguousarray(x, dtype=np.float32)
-        if order is None:
-            order = spatial_order(x, self.resolutions[-1])
-        _scatter_kernel(x, order, np.ascontiguousarray(grad_out, np.float32), self.res, self.offsets,
+        _scatter_kernel(x, np.ascontiguousarray(grad_out, np.float32), self.res, self.offsets,
                         self.hashed, self.sizes, self.state, self._touched)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
