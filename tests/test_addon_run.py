@@ -37,8 +37,10 @@ class ScriptedRunner:
         self.gate = threading.Semaphore(0) if gated else None
         self.closed_with = None
         self.csv = None
+        self.entered = 0
 
     def step(self):
+        self.entered += 1
         if self.gate is not None:
             assert self.gate.acquire(timeout=20), "test never opened the gate"
         if self.index == 0:
@@ -123,6 +125,16 @@ def assert_consistent(run: Path, n: int) -> None:
         np.testing.assert_allclose(T, D.est_pose(f), atol=2e-6)
 
 
+def _wait_entered(runner, n: int) -> None:
+    """Until the worker thread is inside its n-th ``step()`` (blocked on the gate)."""
+    import time
+
+    t0 = time.perf_counter()
+    while runner.entered < n:
+        assert time.perf_counter() - t0 < 20, f"worker never entered step {n}"
+        time.sleep(0.002)
+
+
 def _wait(job, done: int) -> None:
     import time
 
@@ -159,6 +171,7 @@ def test_cancel_keeps_what_was_done(job_setup):
     for _ in range(3):
         runner.gate.release()
     _wait(job, 3)
+    _wait_entered(runner, 4)
     # The worker is now inside step 4, waiting: cancel, let that frame finish, nothing after it.
     job.cancel()
     runner.gate.release()
@@ -220,6 +233,7 @@ def test_modal_operator_escape_cancels_and_cleans_up(job_setup):
     while job.state.done < 2:
         assert op.modal(ctx, timer) == {"RUNNING_MODAL"}
     assert pg.progress == pytest.approx(2 / D.N_FRAMES) and "frame 2/5" in pg.status
+    _wait_entered(runner, 3)  # the worker is inside the third frame when Esc comes
     op.modal(ctx, SimpleNamespace(type="ESC", value="PRESS"))
     assert job.state.cancelled
     runner.gate.release()  # the frame in progress finishes

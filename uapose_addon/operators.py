@@ -261,7 +261,7 @@ class UAPOSE_OT_run(bpy.types.Operator):
         return job
 
     def _show(self, context, job) -> None:
-        pg = context.scene.uapose
+        pg = job.scene.uapose  # the scene the run fills, even if the user switched scenes
         pg.progress = job.state.fraction
         pg.status = job.state.text()
         wm = context.window_manager
@@ -272,7 +272,7 @@ class UAPOSE_OT_run(bpy.types.Operator):
             area.tag_redraw()
 
     def _end(self, context, job) -> set:
-        pg = context.scene.uapose
+        pg = job.scene.uapose
         state = job.finish()
         pg.running = False
         pg.progress = state.fraction
@@ -333,7 +333,10 @@ class UAPOSE_OT_run(bpy.types.Operator):
         if self._job is not None and not self._job.state.finished:
             self._job.cancel()
             self._job.finish(timeout=60.0)
-            context.scene.uapose.running = False
+            try:
+                self._job.scene.uapose.running = False
+            except ReferenceError:  # a new file was loaded: that scene is gone
+                pass
         self._remove_timer(context)
 
     def _remove_timer(self, context) -> None:

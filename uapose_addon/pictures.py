@@ -42,6 +42,7 @@ def _workbench(scene, width: int, height: int, flat: bool, transparent: bool = F
     s.file_format = "PNG"
     s.color_mode = "RGBA" if transparent else "RGB"
     s.color_depth = "8"
+    s.compression = 90  # smaller files for docs; PNG is lossless at any level
 
 
 def _render_to_array(scene, path: Path) -> np.ndarray:
