@@ -16,21 +16,39 @@ from .normalize import Normalization
 
 
 @torch.no_grad()
-def sdf_volume(net: SDFNetwork, resolution: int, chunk: int = 1 << 18) -> np.ndarray:
-    """(R, R, R) float32 SDF at nodes ``linspace(-1, 1, R)`` along x, y, z (index order i, j, k)."""
+def _eval_points(net: SDFNetwork, pts: torch.Tensor, chunk: int) -> torch.Tensor:
+    return torch.cat([net.sdf(pts[i:i + chunk]) for i in range(0, len(pts), chunk)]) if len(pts) else torch.zeros(0)
+
+
+def _grid_points(resolution: int) -> torch.Tensor:
+    axis = torch.linspace(-1.0, 1.0, resolution)
+    g = torch.meshgrid(axis, axis, axis, indexing="ij")
+    return torch.stack([c.reshape(-1) for c in g], 1)
+
+
+@torch.no_grad()
+def sdf_volume(net: SDFNetwork, resolution: int, chunk: int = 1 << 17, coarse_factor: int = 4) -> np.ndarray:
+    """(R, R, R) float32 SDF at nodes ``linspace(-1, 1, R)`` along x, y, z (index order i, j, k).
+
+    Coarse to fine: the SDF is evaluated on a grid ``coarse_factor`` times coarser, trilinearly
+    upsampled, and evaluated exactly only at the nodes where the upsampled value is within 1.5
+    coarse-cell diagonals of zero. Interpolating a distance field (|grad| ~ 1, the eikonal
+    term) errs by less than one cell diagonal, so no zero crossing is missed; elsewhere only the
+    sign matters to marching cubes. About 4x fewer network evaluations at R = 128.
+    """
     if resolution < 8:
         raise ValueError(f"resolution: need at least 8 grid nodes per axis, got {resolution}")
-    axis = torch.linspace(-1.0, 1.0, resolution)
-    out = np.empty(resolution**3, np.float32)
-    # one z-slab block at a time keeps memory flat
-    gy, gz = torch.meshgrid(axis, axis, indexing="ij")
-    yz = torch.stack([gy.reshape(-1), gz.reshape(-1)], 1)
-    rows_per_chunk = max(1, chunk // len(yz))
-    for i0 in range(0, resolution, rows_per_chunk):
-        xs = axis[i0:i0 + rows_per_chunk]
-        pts = torch.cat([xs.repeat_interleave(len(yz))[:, None], yz.repeat(len(xs), 1)], 1)
-        out[i0 * len(yz):(i0 + len(xs)) * len(yz)] = net.sdf(pts).numpy()
-    return out.reshape(resolution, resolution, resolution)
+    rc = resolution // coarse_factor if coarse_factor > 1 else resolution
+    if rc < 8 or rc >= resolution:
+        return _eval_points(net, _grid_points(resolution), chunk).numpy().reshape((resolution,) * 3)
+    coarse = _eval_points(net, _grid_points(rc), chunk).reshape(1, 1, rc, rc, rc)
+    vol = torch.nn.functional.interpolate(coarse, size=(resolution,) * 3, mode="trilinear",
+                                          align_corners=True)[0, 0]
+    band = 1.5 * np.sqrt(3.0) * 2.0 / (rc - 1)
+    near = torch.nonzero(vol.abs() < band)
+    pts = near.float() * (2.0 / (resolution - 1)) - 1.0
+    vol[near[:, 0], near[:, 1], near[:, 2]] = _eval_points(net, pts.contiguous(), chunk)
+    return vol.numpy().astype(np.float32)
 
 
 def _largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
