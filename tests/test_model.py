@@ -138,7 +138,7 @@ def test_build_recovers_box_geometry_and_colours(box_model):
     assert cd < 0.1, f"Chamfer distance {cd:.3f} cm"
     np.testing.assert_allclose(mesh.vertices.min(0), BOX_CENTER - BOX_HALF, atol=2e-3)
     np.testing.assert_allclose(mesh.vertices.max(0), BOX_CENTER + BOX_HALF, atol=2e-3)
-    # colours: each face has the colour of its normal (0.5 + 0.5 n); compare away from edges
+    # colours: each face has the colour of its normal (0.5 + 0.35 n); compare away from edges
     q = np.abs((mesh.vertices - BOX_CENTER) / BOX_HALF)
     interior = np.sort(q, 1)[:, 1] < 0.8  # the two smaller coordinates well inside the face
     expected = normal_color(box_normals(mesh.vertices[interior], BOX_CENTER, BOX_HALF)).astype(float)

@@ -27,8 +27,11 @@ def poses_around(center: np.ndarray, directions: np.ndarray, distance: float) ->
 
 
 def normal_color(n: np.ndarray) -> np.ndarray:
-    """(..., 3) uint8 colour of a surface with unit normal n: 255 * (0.5 + 0.5 n)."""
-    return np.clip(np.round(255.0 * (0.5 + 0.5 * n)), 0, 255).astype(np.uint8)
+    """(..., 3) uint8 colour of a surface with unit normal n: 255 * (0.5 + 0.35 n).
+
+    Kept away from 0 and 255: a sigmoid output needs long training to reach saturation.
+    """
+    return np.clip(np.round(255.0 * (0.5 + 0.35 * n)), 0, 255).astype(np.uint8)
 
 
 def _rays(K: np.ndarray, pose: np.ndarray, width: int, height: int):

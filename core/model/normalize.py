@@ -74,8 +74,11 @@ def views_point_cloud(views, max_points_per_view: int = 20000, seed: int = 0) ->
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """One point (the mean) per occupied voxel of side ``voxel``: (M, 3) -> (M', 3)."""
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    ijk = np.floor(points / voxel).astype(np.int64)
+    ijk -= ijk.min(0)
+    dims = ijk.max(0) + 1
+    keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]  # 1-D keys: much faster than unique rows
+    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
     out = np.zeros((len(counts), 3))
     np.add.at(out, inv, points)
