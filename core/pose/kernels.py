@@ -479,6 +479,7 @@ def _score_one(n, depth_r, mask_r, rgb_r, unc_r, Kc, K, obs_depth, obs_mask, obs
     n_ro = 0.0
     n_so = 0.0
     n_in = 0.0
+    n_col = 0.0
     # intensity and chromaticity moments of the inliers (a: render, b: frame)
     g_a = 0.0
     g_b = 0.0
@@ -513,9 +514,13 @@ def _score_one(n, depth_r, mask_r, rgb_r, unc_r, Kc, K, obs_depth, obs_mask, obs
             if unc:
                 continue
             n_so += 1.0
-            if not (d > 0.0 and abs(d - depth_r[n, v, u]) < depth_tol):
-                continue
-            n_in += 1.0
+            if d > 0.0:
+                if abs(d - depth_r[n, v, u]) >= depth_tol:
+                    continue  # the frame shows another surface here: its colour says nothing
+                n_in += 1.0
+            # Colour counts on depth inliers and on mask pixels without a reading: sensors drop
+            # depth at the object's edges, often exactly where a label's border is.
+            n_col += 1.0
             a = 0.299 * rgb_r[n, v, u, 0] + 0.587 * rgb_r[n, v, u, 1] + 0.114 * rgb_r[n, v, u, 2]
             b = 0.299 * obs_rgb[vi, ui, 0] + 0.587 * obs_rgb[vi, ui, 1] + 0.114 * obs_rgb[vi, ui, 2]
             g_a += a
@@ -540,20 +545,20 @@ def _score_one(n, depth_r, mask_r, rgb_r, unc_r, Kc, K, obs_depth, obs_mask, obs
     out[n, 1] = n_so * area / union_s if union_s > 0 else 0.0
     out[n, 2] = n_u / n_r if n_r > 0 else 1.0
     out[n, 3] = n_in * area / union_s if union_s > 0 else 0.0
-    if n_in >= 20:
+    if n_col >= 20:
         va = 0.0
         vb = 0.0
         cab = 0.0
         for c in range(3):
-            va += c_aa[c] / n_in - (c_a[c] / n_in) ** 2
-            vb += c_bb[c] / n_in - (c_b[c] / n_in) ** 2
-            cab += c_ab[c] / n_in - c_a[c] * c_b[c] / (n_in * n_in)
+            va += c_aa[c] / n_col - (c_a[c] / n_col) ** 2
+            vb += c_bb[c] / n_col - (c_b[c] / n_col) ** 2
+            cab += c_ab[c] / n_col - c_a[c] * c_b[c] / (n_col * n_col)
         if va > 1e-8 and vb > 1e-8:
             out[n, 4] = cab / math.sqrt(va * vb)
-        va = g_aa / n_in - (g_a / n_in) ** 2
-        vb = g_bb / n_in - (g_b / n_in) ** 2
+        va = g_aa / n_col - (g_a / n_col) ** 2
+        vb = g_bb / n_col - (g_b / n_col) ** 2
         if va > 1e-6 and vb > 1e-6:
-            out[n, 5] = (g_ab / n_in - g_a * g_b / (n_in * n_in)) / math.sqrt(va * vb)
+            out[n, 5] = (g_ab / n_col - g_a * g_b / (n_col * n_col)) / math.sqrt(va * vb)
     out[n, 6] = n_in
 
 
@@ -576,7 +581,8 @@ def score_batch(depth_r, mask_r, rgb_r, unc_r, Kc, K, obs_depth, obs_mask, obs_r
 
     Returns (N, 7) float64 columns: mask IoU, seen IoU, uncertainty rate, depth-inlier overlap
     (seen depth inliers over the union of the seen render and the observed mask), chromaticity
-    correlation and intensity ZNCC on the depth inliers (0 when fewer than 20), depth inliers.
+    correlation and intensity ZNCC on the seen, observed-mask pixels whose depth agrees or is
+    missing (0 when fewer than 20 such pixels), depth inliers.
     """
     out = np.zeros((depth_r.shape[0], 7))
     _run(_score_parallel, depth_r.shape[0], depth_r, mask_r, rgb_r, unc_r, Kc, K, obs_depth, obs_mask, obs_rgb,

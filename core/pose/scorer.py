@@ -14,7 +14,8 @@ and measures its agreement with the frame on the model's seen part:
   on the mustard bottle, whose intensity varies mostly with shading. Colour is what separates
   the poses of a textured near-symmetric object (the soup can, the bottle's front and back).
 
-``score = w_depth * depth_fit + w_iou * iou + w_color * max(color, 0)``. The same render pass
+``score = w_depth * depth_fit + w_iou * iou + w_color * color`` (the colour correlation is not
+clipped at 0: between two poses that both correlate negatively, the less negative one is better). The same render pass
 gives the uncertainty rate and seen IoU of SPEC section 2 (same definitions as
 ``core.confidence``, measured at crop resolution, with observed-mask pixels outside a crop still
 counted in the union), which the uncertainty filters of selection need.
@@ -91,7 +92,7 @@ class RenderCompareScorer:
         st = score_batch(r.depth, r.mask, r.rgb, r.uncertainty, Kc, obs.K, obs.depth, obs.mask, obs.rgb,
                          float(obs.mask_area), float(s.score_depth_tol), bool(s.occlusion_aware))
         iou, seen, unc, fit, color, intensity, n_in = (st[:, i] for i in range(7))
-        score = s.score_w_depth * fit + s.score_w_iou * iou + s.score_w_color * np.maximum(color, 0.0)
+        score = s.score_w_depth * fit + s.score_w_iou * iou + s.score_w_color * color
         # A pose whose centre is behind the camera cannot be right, whatever its render shows.
         behind = (P[:, :3, :3] @ m.center + P[:, :3, 3])[:, 2] <= 0
         score = np.where(behind, -np.inf, score)

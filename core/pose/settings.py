@@ -17,7 +17,7 @@ class PoseSettings:
     # ---- hypotheses (paper: N_v = 42, N_in = 12)
     n_views: int = field(default=42, metadata={"help": "N_v: icosphere viewpoints of the first-frame hypotheses"})
     n_inplane: int = field(default=12, metadata={"help": "N_in: in-plane rotations per viewpoint"})
-    init_depth_offset: float = field(default=0.0, metadata={
+    init_depth_offset: float = field(default=0.5, metadata={
         "help": "hypothesis centre depth = median mask depth + this x model radius (0 = the paper's median depth)"})
 
     # ---- refinement (paper: 5 iterations on the first frame, 2 when tracking)
