@@ -113,9 +113,35 @@ def ensure_sequence(mesh_path: Path, motion: str, seed: int, bench: BenchSetting
         return out
     print(f"bench: rendering {name} ({s.frames} frames, {s.width}x{s.height}, seed {seed}) -> {out}", flush=True)
     t = time.perf_counter()
-    synthesize(dataclasses.replace(s, out=str(out)))
+    out.mkdir(parents=True, exist_ok=True)
+    with _stdout_to(cache / "seq" / f"{name}-{key}.log"):  # Blender prints a line per render pass
+        synthesize(dataclasses.replace(s, out=str(out)))
     (out / ".complete").write_text(f"{time.perf_counter() - t:.1f} s\n")
     return out
+
+
+class _stdout_to:
+    """Send the process's stdout (file descriptor 1, where Blender's C code writes) to a file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __enter__(self):
+        import os
+
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        self._file = open(self.path, "w")
+        os.dup2(self._file.fileno(), 1)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import os
+
+        sys.stdout.flush()
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+        self._file.close()
 
 
 def model_settings_for(bench: BenchSettings):
