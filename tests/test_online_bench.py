@@ -1,0 +1,41 @@
+"""``uapose bench`` bookkeeping on hand-made run results: means, totals, the Table 2 / 4 layout, plots."""
+
+import json
+
+import numpy as np
+
+from uapose.cli.bench import PAPER, aggregate, plot_adds_curves, results_markdown, suite, write_results
+
+
+def _run(add, adds, cd, n, errs):
+    return {"add_auc": add, "adds_auc": adds, "cd_cm": cd, "n_rebuild": n, "wall_s": 10.0,
+            "timings": {"median_frame_ms": 40.0, "median_rebuild_s": 12.0 if n else None},
+            "rebuild_frames": list(range(n)), "per_frame_add_m": errs, "per_frame_adds_m": errs}
+
+
+def test_aggregate_and_tables(tmp_path):
+    per_run = {"full": {"a": _run(90, 95, 0.5, 3, [0.001] * 4), "b": _run(80, 91, 0.7, 5, [0.002] * 4)},
+               "baseline": {"a": _run(60, 80, 0.9, 0, [0.05] * 4), "b": _run(70, 84, None, 0, [float("inf")] * 4)},
+               "complete_every_insert": {"a": _run(85, 92, 0.6, 9, [0.003] * 4)}}
+    agg = aggregate(per_run)
+    assert agg["full"]["add_auc"] == 85 and agg["full"]["adds_auc"] == 93 and abs(agg["full"]["cd_cm"] - 0.6) < 1e-12
+    assert agg["full"]["n_rebuild"] == 8  # summed over sequences, as the paper's N_rebuild
+    assert agg["baseline"]["cd_cm"] == 0.9  # a missing CD is left out of the mean
+    results = {"quick": False, "bench": {"frames": 4, "refs": 2}, "sequences": ["a", "b"], "variants": agg,
+               "machine": {"cpu_count": 2, "python": "3.11"}, "initial_build_s": None}
+    md = results_markdown(results)
+    assert "| Ours (UA-Pose) | 2 references | Yes | 85.00 [89.99] | 93.00 [94.35]" in md
+    assert f"| w/o uncertainty-aware object completion (`complete_every_insert`) | 85.00 [{PAPER['complete_every_insert']['add_auc']}]" in md
+    assert "| 9 [181] |" in md
+    write_results(tmp_path, results)
+    back = json.loads((tmp_path / "results.json").read_text())
+    assert back["variants"]["baseline"]["per_sequence"]["b"]["cd_cm"] is None
+    p = plot_adds_curves(per_run, tmp_path / "curves.png")
+    assert p.stat().st_size > 1000
+
+
+def test_suite_seeds_fixed_per_sequence():
+    full = {s.name: s.seed for s in suite(["006_mustard_bottle", "005_tomato_soup_can"], ["robot", "hand"])}
+    quick = {s.name: s.seed for s in suite(["005_tomato_soup_can"], ["robot"])}
+    assert quick["tomato_soup_can_robot"] == full["tomato_soup_can_robot"]  # a subset renders the same sequence
+    assert len(set(full.values())) == 4
