@@ -230,3 +230,23 @@ def test_uncertainty_front_view_of_sphere_matches_tangent_cone():
     col = K[0, 0] * uv[:, 0] / uv[:, 2] + K[0, 2]
     assert np.all(u2[front & (col > 102)] == 1)
     assert np.all(u2[front & (col < 97)] == 0)
+
+
+def test_saved_ply_reads_in_blender_with_uncertainty(box_model, tmp_path):
+    bpy = pytest.importorskip("bpy")
+    import dataclasses
+
+    m = box_model.mesh
+    pattern = (m.vertices[:, 0] > BOX_CENTER[0]).astype(np.float32)  # half seen, half unseen
+    model = dataclasses.replace(box_model, mesh=ObjectMesh(m.vertices, m.faces, m.colors, pattern))
+    path = model.save(tmp_path / "m") / "model.ply"
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.ply_import(filepath=str(path))
+    me = bpy.context.selected_objects[0].data
+    assert len(me.vertices) == len(box_model.mesh.vertices)
+    attr = me.attributes["uncertainty"]
+    assert attr.domain == "POINT" and attr.data_type == "FLOAT"
+    values = np.zeros(len(me.vertices), np.float32)
+    attr.data.foreach_get("value", values)
+    assert np.array_equal(values, pattern)
+    assert any(a.data_type in ("FLOAT_COLOR", "BYTE_COLOR") for a in me.attributes)

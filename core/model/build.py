@@ -4,7 +4,7 @@
 
     model = build_model(views, ModelSettings())
     model.mesh            # ObjectMesh in the views' object frame (metres), colours + uncertainty
-    model.stats           # timings (sdf_s, mc_s, colors_s, uncertainty_s, total_s), sizes, losses
+    model.stats           # timings (sdf_s, mc_s, colors_s, uncertainty_s, total_s, cpu_s), sizes, losses
     model.save(folder); HybridModel.load(folder)
 
 Steps: normalise (``normalize.py``) -> train the neural SDF (``train.py``) -> marching cubes and
@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numba
 import numpy as np
 import torch
 
@@ -47,7 +48,8 @@ class HybridModel:
     """Object frame -> the SDF's normalised cube."""
     settings: ModelSettings
     stats: dict
-    """Timings (``sdf_s``, ``mc_s``, ``colors_s``, ``uncertainty_s``, ``normalize_s``, ``total_s``), sizes, losses."""
+    """Timings (``normalize_s``, ``sdf_s``, ``mc_s``, ``colors_s``, ``uncertainty_s``, ``total_s`` wall
+    seconds, ``cpu_s`` process CPU seconds), sizes (``n_vertices``, ``n_faces``, ...), final losses."""
     view_info: list[dict] = field(default_factory=list)
     """Per build view: ``name``, ``K``, ``pose``, ``weight``, ``size`` (saved in the JSON)."""
     views: list = field(default_factory=list, repr=False)
@@ -126,7 +128,8 @@ def make_network(settings: ModelSettings) -> SDFNetwork:
 
 
 def build_model(views: list, settings: ModelSettings | None = None, weights: list[float] | None = None,
-                progress: Callable[[str], None] | None = None, rasterizer=None) -> HybridModel:
+                progress: Callable[[str], None] | None = None, rasterizer=None,
+                uncertainty_views: list | None = None) -> HybridModel:
     """Train the SDF on ``views``, extract the closed coloured mesh, label seen / unseen vertices.
 
     Args:
@@ -137,22 +140,27 @@ def build_model(views: list, settings: ModelSettings | None = None, weights: lis
         weights: optional per-view loss weight (e.g. lower for augmented views).
         progress: called with one line of text per stage / logged training step.
         rasterizer: for the uncertainty; default ``core.raster.get_rasterizer()``.
+        uncertainty_views: the views whose visibility marks vertices seen (default: ``views``);
+            e.g. only the real frames when augmented views of a generated mesh also supervise.
     """
     settings = settings or ModelSettings()
     _check_views(views, weights)
-    previous_threads = torch.get_num_threads()
+    previous = torch.get_num_threads(), numba.get_num_threads()
     if settings.threads > 0:
         torch.set_num_threads(settings.threads)
+        numba.set_num_threads(min(settings.threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        return _build(views, settings, weights, progress, rasterizer)
+        return _build(views, settings, weights, progress, rasterizer, uncertainty_views)
     finally:
-        torch.set_num_threads(previous_threads)
+        torch.set_num_threads(previous[0])
+        numba.set_num_threads(previous[1])
 
 
-def _build(views, settings: ModelSettings, weights, progress, rasterizer) -> HybridModel:
+def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncertainty_views) -> HybridModel:
     say = progress or (lambda msg: None)
     stats: dict = {"n_views": len(views)}
     t0 = time.perf_counter()
+    c0 = time.process_time()  # CPU seconds: on a machine shared with other work, wall time overstates
 
     norm = fit_normalization(views_point_cloud(views, seed=settings.seed), settings.margin)
     bank = make_ray_bank(views, norm, weights, settings.ring_px)
@@ -188,12 +196,14 @@ def _build(views, settings: ModelSettings, weights, progress, rasterizer) -> Hyb
 
     t = time.perf_counter()
     mesh = ObjectMesh(vertices, faces, colors)
-    mesh.uncertainty = compute_uncertainty(mesh, views, rasterizer, settings.visibility_tolerance or None)
+    mesh.uncertainty = compute_uncertainty(mesh, views if uncertainty_views is None else uncertainty_views,
+                                           rasterizer, settings.visibility_tolerance or None)
     stats["uncertainty_s"] = time.perf_counter() - t
     stats["n_vertices"] = int(len(vertices))
     stats["n_faces"] = int(len(faces))
     stats["seen_fraction"] = mesh.seen_fraction
     stats["total_s"] = time.perf_counter() - t0
+    stats["cpu_s"] = time.process_time() - c0
     say(f"uncertainty: {100 * mesh.seen_fraction:.0f}% of vertices seen; total {stats['total_s']:.1f} s")
 
     w = weights if weights is not None else [1.0] * len(views)

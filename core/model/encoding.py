@@ -15,8 +15,9 @@ the dense Adam update of the whole table (about 5 M floats) dominate a training 
 - the backward pass scatters into a persistent gradient buffer and flags which table rows it
   touched (one thread per level: levels own disjoint rows, so the sum order is fixed and
   training is deterministic);
-- :class:`SparseGridAdam` updates only the touched rows. Skipping rows whose gradient is zero
-  is what Instant-NGP does too; untouched rows keep their moments (lazy Adam).
+- :class:`SparseGridAdam` updates only the touched rows; points whose output gradient is exactly
+  zero (free-space samples once their hinge is inactive) touch none. Skipping rows whose
+  gradient is zero is what Instant-NGP does too; untouched rows keep their moments (lazy Adam).
 
 Positions get no gradient: the eikonal term uses finite differences (see ``train.py``).
 """
@@ -128,6 +129,12 @@ def _scatter_kernel(x, grad_out, res, offsets, hashed, sizes, grad_table, touche
     n_feat = grad_out.shape[1] // n_levels
     for lev in nb.prange(n_levels):  # levels own disjoint rows: no races, fixed summation order
         for n in range(n_points):
+            nonzero = False
+            for f in range(n_feat):
+                if grad_out[n, lev * n_feat + f] != 0.0:
+                    nonzero = True
+            if not nonzero:  # e.g. free-space samples whose hinge is inactive: leave rows untouched
+                continue
             c = _corners(x[n, 0], x[n, 1], x[n, 2], res[lev], offsets[lev], hashed[lev], sizes[lev])
             base = lev * n_feat
             _add_row(grad_table, touched, c[0], c[8], grad_out, n, base, n_feat)

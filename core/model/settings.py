@@ -50,8 +50,9 @@ class ModelSettings:
         "help": "z-buffer tolerance (m) of the seen test at normal incidence; 0: 2 percent of the mesh radius, at least 2 mm"})
     seed: int = field(default=0, metadata={"help": "random seed (network init and ray sampling)"})
     threads: int = field(default=1, metadata={
-        "help": "torch intra-op threads during the build (0: leave torch's setting); the numba kernels use every core. "
-                "1 keeps torch's and numba's thread pools from spinning against each other on a 2-core machine"})
+        "help": "threads of torch and of the numba kernels during the build (0: leave both as they are). "
+                "1 by default: on a 2-core machine shared with other work, thread pools that spin at barriers "
+                "made a step 1.8x (numba, 2 threads) to 5x (torch, 2 threads) slower than serial"})
     log_every: int = field(default=100, metadata={"help": "report training losses every N steps"})
 
     def __post_init__(self) -> None:
