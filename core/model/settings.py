@@ -37,7 +37,8 @@ class ModelSettings:
     color_rays: int = field(default=768, metadata={"help": "foreground rays per step that also get the colour loss"})
     n_eikonal_band: int = field(default=256, metadata={"help": "band samples per step that also get the eikonal term"})
     n_eikonal_uniform: int = field(default=128, metadata={"help": "uniform points in the cube per step with the eikonal term"})
-    w_color: float = field(default=100.0, metadata={"help": "colour loss weight w_c (paper: 100)"})
+    w_color: float = field(default=1000.0, metadata={
+        "help": "colour loss weight w_c (paper: 100; 1000 here, see docs/model.md: sharper colours, same geometry)"})
     w_empty: float = field(default=1.0, metadata={"help": "empty-space loss weight w_e (paper: 1)"})
     w_surface: float = field(default=1000.0, metadata={"help": "near-surface loss weight w_s (paper: 1000)"})
     w_eikonal: float = field(default=10.0, metadata={"help": "eikonal loss weight w_eik (paper: not given)"})
