@@ -1,8 +1,8 @@
 """Rays for SDF training: which pixels, their rays in the normalised frame, and where to sample.
 
 Pixels:
-- foreground: inside the object mask with a valid depth reading (colour + near-surface +
-  free-space supervision);
+- foreground: inside the object mask with a valid depth reading whose point lies inside the
+  normalised cube (colour + near-surface + free-space supervision);
 - background: outside the mask, inside the projection of the normalised cube (free space along
   the whole ray: this is what carves the silhouette, visual-hull style). Half of the background
   rays come from a ring of ``ring_px`` pixels around the mask: far from the silhouette the free
@@ -105,8 +105,13 @@ def make_ray_bank(views, norm: Normalization, weights: list[float] | None = None
         origins.append(norm.to_normalized(-R.T @ t))
         rots.append(R.T @ np.linalg.inv(K) * norm.scale)
         valid = np.isfinite(v.depth) & (v.depth > 0)
-        fg = v.mask & valid
-        vv, uu = np.nonzero(fg)
+        vv, uu = np.nonzero(v.mask & valid)
+        # drop mask pixels whose depth lands outside the cube: mask bleeding onto the background
+        # (the normalisation already ignored those points as strays)
+        z = v.depth[vv, uu].astype(np.float64)
+        pn = origins[-1] + (np.stack([uu, vv, np.ones_like(uu)], 1) * z[:, None]) @ rots[-1].T
+        inside = np.all(np.abs(pn) <= 1.0, axis=1)
+        vv, uu = vv[inside], uu[inside]
         fg_view.append(np.full(len(uu), i))
         fg_uv.append(np.stack([uu, vv], 1))
         fg_depth.append(v.depth[vv, uu])

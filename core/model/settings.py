@@ -61,6 +61,9 @@ class ModelSettings:
                      "batch_rays", "n_band", "mc_resolution", "hidden", "feature_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ModelSettings.{name}: must be >= 1, got {getattr(self, name)}")
+        for name in ("n_free", "n_background", "n_eikonal_band", "n_eikonal_uniform", "color_rays", "ring_px"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ModelSettings.{name}: must be >= 0, got {getattr(self, name)}")
         if not 0.0 < self.foreground_fraction <= 1.0:
             raise ValueError(f"ModelSettings.foreground_fraction: must lie in (0, 1], got {self.foreground_fraction}")
         if self.truncation <= 0:

@@ -8,9 +8,10 @@ pixels) give:
   integration interval). Target SDF ``-s`` (positive in front of the surface). ``L_s`` is their
   mean squared error in units of ``lambda``.
 - **colour** (on ``color_rays`` of the foreground rays: colour needs fewer rays than geometry,
-  and the appearance MLP is the costliest per sample): the band samples, weighted by the bell-shaped density ``sigmoid(a s) sigmoid(-a s)``
-  of their SDF (normalised along the ray), composite the appearance network's colours; ``L_c`` is
-  the mean L2 norm of the error (paper eq. 5). The density uses a detached SDF: geometry is set
+  and the appearance MLP is the costliest per sample): the band samples, weighted by the
+  bell-shaped density ``sigmoid(a s) sigmoid(-a s)`` of their SDF (normalised along the ray),
+  composite the appearance network's colours; ``L_c`` is the mean L2 norm of the error (paper
+  eq. 5). The density uses a detached SDF: geometry is set
   by depth, colour must not pull the surface. ``a`` is chosen so the density's standard deviation
   is ``lambda / 4``: the band then holds essentially all of it.
 - **empty-space samples**: ``n_free`` stratified samples between the cube entry and
@@ -23,7 +24,8 @@ pixels) give:
   so marching cubes finds no spurious sheets). Finite differences, as in Neuralangelo, also
   spread the constraint across grid cells and need no double backward through the encoding.
 
-Total ``w_c L_c + w_e L_e + w_s L_s + w_eik L_eik`` (paper eq. 6 with supp. A weights).
+Total ``w_c L_c + w_e L_e + w_s L_s + w_eik L_eik`` (paper eq. 6; weights in ``ModelSettings``).
+Free-space samples whose hinge is inactive have an exactly zero gradient and cost no grid update.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from .normalize import Normalization
 from .rays import RayBank, sample_rays
 
 if TYPE_CHECKING:
-    from .build import ModelSettings
+    from .settings import ModelSettings
 
 
 def _stratified(n_rays: int, n: int, generator: torch.Generator) -> torch.Tensor:
@@ -130,8 +132,8 @@ def train_sdf(net: SDFNetwork, bank: RayBank, norm: Normalization, settings: "Mo
         # L_s: near-surface, in units of lambda
         l_s = ((((sdf_band - target) / lam) ** 2).mean(1) * w_fg).sum() / w_fg.sum().clamp_min(1e-8)
         # L_e: empty space, squared hinge in units of lambda
-        e_free = (torch.relu(-sdf_free / lam) ** 2 * free_valid).mean(1) * w_fg
-        e_bg = (torch.relu(-sdf_bg / lam) ** 2).mean(1) * w_bg if n_bg else torch.zeros(0)
+        e_free = (torch.relu(-sdf_free / lam) ** 2 * free_valid).sum(1) / max(nf_, 1) * w_fg
+        e_bg = (torch.relu(-sdf_bg / lam) ** 2).sum(1) / max(ng_, 1) * w_bg
         l_e = (e_free.sum() + e_bg.sum()) / (w_fg.sum() + w_bg.sum()).clamp_min(1e-8)
         # L_c: colour by volume rendering over the band, on the first n_c foreground rays
         dirs = (d[:n_c] / dnorm[:n_c, None])[:, None].expand(-1, nb_, -1).reshape(-1, 3)
@@ -142,7 +144,7 @@ def train_sdf(net: SDFNetwork, bank: RayBank, norm: Normalization, settings: "Mo
         w_c = w_fg[:n_c]
         l_c = (torch.linalg.vector_norm(c - b.rgb[:n_c], dim=1) * w_c).sum() / w_c.sum().clamp_min(1e-8)
         # L_eik
-        l_eik = ((torch.linalg.vector_norm(grad, dim=0) - 1.0) ** 2).mean()
+        l_eik = ((torch.linalg.vector_norm(grad, dim=0) - 1.0) ** 2).mean() if grad.numel() else torch.zeros(())
 
         loss = s.w_color * l_c + s.w_empty * l_e + s.w_surface * l_s + s.w_eikonal * l_eik
         opt_mlp.zero_grad(set_to_none=True)
