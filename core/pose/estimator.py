@@ -91,6 +91,7 @@ class PoseEstimator:
             refiner if refiner is not None else RenderCompareRefiner(s, s.track_size, self._rasterizer))
         self.scorer: Scorer = scorer or RenderCompareScorer(s, self._rasterizer)
         self.model = model
+        self._history: list[np.ndarray] = []
         self.set_model(model)
 
     def set_model(self, model: ObjectMesh) -> None:
@@ -114,6 +115,18 @@ class PoseEstimator:
         nan = np.full(len(poses), np.nan)
         return ScoreDetails(score, nan, nan, nan, seen, unc, np.zeros(len(poses), np.int64))
 
+    def _predict(self, prev: np.ndarray) -> np.ndarray:
+        """The tracking start: ``prev``, or with ``track_velocity`` > 0 and ``prev`` the last pose this
+        estimator returned, ``prev`` moved on by that fraction of the last frame-to-frame motion."""
+        k = self.settings.track_velocity
+        h = self._history
+        if k <= 0 or len(h) != 2 or not np.allclose(h[1], prev, atol=1e-9):
+            return prev
+        from ..se3 import se3_exp, se3_log
+
+        step = se3_log(prev @ np.linalg.inv(h[0]))  # camera-frame motion of the last frame
+        return se3_exp(k * step) @ prev
+
     def _bad_frame(self, frame) -> str:
         return check_frame(frame, self.settings.min_valid_pixels)
 
@@ -133,6 +146,7 @@ class PoseEstimator:
                               timings={"total": time.perf_counter() - t0})
         obs = prepare_observation(frame, s.photo_blur)
         m = model_arrays(self.model)
+        self._history = []
         hyps = first_frame_hypotheses(obs.depth, obs.mask, obs.K, m.center, m.radius, s.n_views, s.n_inplane,
                                       s.init_depth_offset)
         if hyps is None:
@@ -178,13 +192,15 @@ class PoseEstimator:
             return PoseResult(prev[0].copy(), status=status, low_confidence=True,
                               timings={"total": time.perf_counter() - t0})
         obs = prepare_observation(frame, s.photo_blur)
+        start = self._predict(prev[0])
         t1 = time.perf_counter()
-        P = self.track_refiner.refine(self.model, obs, prev, s.iters_track)
+        P = self.track_refiner.refine(self.model, obs, start[None], s.iters_track)
         t2 = time.perf_counter()
         d = self._details(obs, P)
         t3 = time.perf_counter()
         sel = select_pose(d.score, d.seen_iou, d.uncertainty_rate, s.t_u, s.t_s)
         t4 = time.perf_counter()
+        self._history = [prev[0].copy(), P[0].copy()]
         return PoseResult(
             pose=P[0].copy(), score=float(d.score[0]), seen_iou=float(d.seen_iou[0]),
             uncertainty_rate=float(d.uncertainty_rate[0]), low_confidence=sel.low_confidence, status=FRAME_OK,

@@ -17,7 +17,8 @@ import numba as nb
 import numpy as np
 
 _OCCLUDER_TOL = 0.01
-"""An observed reading this much (m) in front of a model point is an occluder, not a silhouette miss."""
+"""Depth margin (m) of the free-space test of the silhouette term: outside the mask, only a reading
+more than this behind a model point proves the point should not be there."""
 
 
 @nb.njit(cache=True)
@@ -55,17 +56,29 @@ def _accumulate(H, g, J, r, w):
 
 
 @nb.njit(cache=True)
-def _solve6(H, g, damping):
-    """``-(H + damping diag(H) + eps I)^-1 g`` by Cholesky; zeros when the system is singular."""
+def _solve6(H, g, damping, floor, radius):
+    """Damped Gauss-Newton step ``-(H' + damping diag(H') + floor mean(diag H') I)^-1 g'`` by Cholesky.
+
+    The rotation part is scaled by ``radius`` first (a rotation of phi moves the object's surface by
+    about radius * phi), so that translation and rotation are compared in metres. ``floor`` damps
+    every direction by a fraction of the mean curvature: a direction the data barely constrain (a
+    cylinder's turn about its axis, seen without texture) then gets a small step instead of one
+    blown up by a near-zero curvature, which made the tracked soup can spin. Zeros when singular.
+    """
+    sc = np.empty(6)
+    for i in range(6):
+        sc[i] = 1.0 if i < 3 else 1.0 / radius
     A = np.empty((6, 6))
+    gs = np.empty(6)
     tr = 0.0
     for i in range(6):
-        tr += H[i, i]
-    eps = 1e-9 * tr / 6.0 + 1e-12
+        tr += H[i, i] * sc[i] * sc[i]
+    eps = floor * tr / 6.0 + 1e-12
     for i in range(6):
+        gs[i] = g[i] * sc[i]
         for j in range(6):
-            A[i, j] = H[i, j] if j >= i else H[j, i]
-        A[i, i] += damping * H[i, i] + eps
+            A[i, j] = (H[i, j] if j >= i else H[j, i]) * sc[i] * sc[j]
+        A[i, i] += damping * A[i, i] + eps
     L = np.zeros((6, 6))
     for i in range(6):
         for j in range(i + 1):
@@ -80,7 +93,7 @@ def _solve6(H, g, damping):
                 L[i, j] = s / L[j, j]
     y = np.empty(6)
     for i in range(6):
-        s = -g[i]
+        s = -gs[i]
         for k in range(i):
             s -= L[i, k] * y[k]
         y[i] = s / L[i, i]
@@ -90,6 +103,8 @@ def _solve6(H, g, damping):
         for k in range(i + 1, 6):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
+    for i in range(6):
+        x[i] *= sc[i]
     return x
 
 
@@ -126,9 +141,9 @@ def _row(J, a0, a1, a2, q0, q1, q2):
 
 
 @nb.njit(cache=True)
-def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vgray, max_points,
+def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, max_points,
             P, Nrm, G, C):
-    """Rendered pixels -> object-frame points, normals, model intensity, contour flags; returns the count."""
+    """Rendered pixels -> object-frame points, normals, model photometric value, contour flags; returns the count."""
     h, w = depth_r.shape
     count = 0
     for v in range(h):
@@ -174,7 +189,7 @@ def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vgray, max
             nc2 = R[2, 0] * n0 + R[2, 1] * n1 + R[2, 2] * n2
             if nc0 * (u - cx) / fx + nc1 * (v - cy) / fy + nc2 > 0:
                 n0, n1, n2 = -n0, -n1, -n2
-            # Model intensity: barycentric interpolation of the vertex intensities on face f.
+            # Model photometric value: barycentric interpolation of the vertex values on face f.
             ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
             e10 = vertices[ib, 0] - vertices[ia, 0]
             e11 = vertices[ib, 1] - vertices[ia, 1]
@@ -200,7 +215,7 @@ def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vgray, max
                 bb = 0.0
                 bc = 0.0
             ba = 1.0 - bb - bc
-            G[m] = ba * vgray[ia] + bb * vgray[ib] + bc * vgray[ic]
+            G[m] = ba * vphoto[ia] + bb * vphoto[ib] + bc * vphoto[ic]
             P[m, 0] = p0
             P[m, 1] = p1
             P[m, 2] = p2
@@ -213,7 +228,7 @@ def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vgray, max
 
 
 @nb.njit(cache=True)
-def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, sdf, sgrad, rx0, ry0, steps,
+def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad, rx0, ry0, steps,
               params, half_px):
     """``steps`` robust Gauss-Newton / LM updates of pose ``T`` (4, 4) in place; returns the last inlier count.
 
@@ -227,7 +242,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, s
     depth_scale, depth_reject, w_depth = params[0], params[1], params[2]
     sil_scale, w_sil, photo_scale, w_photo = params[3], params[4], params[5], params[6]
     damping, max_rot, max_trans = params[7], params[8], params[9]
-    photo_gate = params[10]
+    photo_gate, floor, radius = params[10], params[11], params[12]
     Himg, Wimg = obs_depth.shape
     Hr, Wr = sdf.shape
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -264,7 +279,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, s
             vr = v - ry0
             if ur < 0.0 or vr < 0.0 or ur > Wr - 1 or vr > Hr - 1:
                 continue
-            io = _bilinear(gray, ur, vr)
+            io = _bilinear(photo, ur, vr)
             so += io
             so2 += io * io
             sm += G[i]
@@ -310,7 +325,11 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, s
             vi = int(v + 0.5)
             d = obs_depth[vi, ui]
             inside = obs_mask[vi, ui]
-            occluded = d > 0.0 and d < x2 - _OCCLUDER_TOL and not inside
+            # Outside the mask, a model point is known to be wrong only where the frame sees past
+            # it (a reading farther away). A reading at or in front of it may be an occluder (a hand
+            # touching the object), and a missing reading is typical right at an occluder's edge:
+            # neither may drag the model sideways (it spun the soup can about its axis).
+            hidden = not inside and not d > x2 + _OCCLUDER_TOL
             # d(pixel)/dX rows, for the image-space terms
             iz = 1.0 / x2
             a00 = fx * iz
@@ -331,12 +350,12 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, s
                 if use_photo and in_roi and abs(r) < photo_gate:
                     # only where the geometry already agrees: far from it the intensity
                     # gradient is noise that slows the depth term down
-                    rp = ((_bilinear(gray, ur, vr) - mo) * ino - (G[i] - mm) * inm) / photo_scale
-                    gx = _bilinear(ggrad[0], ur, vr) * ino / photo_scale
-                    gy = _bilinear(ggrad[1], ur, vr) * ino / photo_scale
+                    rp = ((_bilinear(photo, ur, vr) - mo) * ino - (G[i] - mm) * inm) / photo_scale
+                    gx = _bilinear(pgrad[0], ur, vr) * ino / photo_scale
+                    gy = _bilinear(pgrad[1], ur, vr) * ino / photo_scale
                     _row(J, gx * a00, gy * a11, gx * a02 + gy * a12, q0, q1, q2)
                     _accumulate(Hp, gp, J, rp, _huber(rp, 1.0))
-            if occluded or not in_roi:
+            if hidden or not in_roi:
                 continue
             s = _bilinear(sdf, ur, vr)
             if C[i] or s > 0.0:
@@ -352,7 +371,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, s
             gt[a] = w_depth * gd[a] + w_sil * gs[a] + w_photo * gp[a]
             for b in range(6):
                 Ht[a, b] = w_depth * Hd[a, b] + w_sil * Hs[a, b] + w_photo * Hp[a, b]
-        dx = _solve6(Ht, gt, damping)
+        dx = _solve6(Ht, gt, damping, floor, radius)
         ok = True
         for a in range(6):
             if not math.isfinite(dx[a]):
@@ -381,8 +400,8 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, s
 
 
 @nb.njit(cache=True)
-def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vgray, center,
-                obs_depth, obs_mask, gray, ggrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
+def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+                obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
     h, w = depth_r.shape[1], depth_r.shape[2]
     cap = max_points + 4 * (h + w)
     P = np.empty((cap, 3))
@@ -390,12 +409,12 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
     G = np.empty(cap)
     C = np.empty(cap, np.bool_)
     T = poses[n].copy()
-    m = _gather(depth_r[n], face_r[n], Kc[n], T[:3, :3], T[:3, 3], vertices, faces, face_normals, vgray,
+    m = _gather(depth_r[n], face_r[n], Kc[n], T[:3, :3], T[:3, 3], vertices, faces, face_normals, vphoto,
                 max_points, P, Nrm, G, C)
     if m < 6:
         return  # nothing rendered (pose off-screen or behind the camera): leave it as it is
     half_px = 0.5 * K[0, 0] / Kc[n, 0, 0]
-    inliers[n] = _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, gray, ggrad, sdf, sgrad,
+    inliers[n] = _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad,
                            roi[0], roi[1], steps, params, half_px)
     ok = True
     for a in range(4):
@@ -407,11 +426,11 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
 
 
 @nb.njit(parallel=True, cache=True)
-def _refine_parallel(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vgray, center,
-                     obs_depth, obs_mask, gray, ggrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
+def _refine_parallel(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+                     obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
     for n in nb.prange(poses.shape[0]):
-        _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vgray, center,
-                    obs_depth, obs_mask, gray, ggrad, sdf, sgrad, roi, max_points, steps, params, out, inliers)
+        _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+                    obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers)
 
 
 PARALLEL_MIN = 8
@@ -435,29 +454,32 @@ def _run(kernel, n, *args):
         nb.set_num_threads(threads)
 
 
-def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vgray, center,
-                 obs_depth, obs_mask, gray, ggrad, sdf, sgrad, roi, max_points, steps, params):
+def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+                 obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params):
     """Gather rendered points per hypothesis and run ``steps`` Gauss-Newton updates on each.
 
     Args:
         poses: (N, 4, 4) poses the renders were made at.
         depth_r, face_r: (N, h, w) rendered depth (m) and face ids (-1 = empty).
         Kc: (N, 3, 3) crop intrinsics of the renders; K: (3, 3) intrinsics of the frame.
-        vertices, faces, face_normals, vgray: the model (object frame): (V, 3), (F, 3), (F, 3), (V,).
+        vertices, faces, face_normals, vphoto: the model (object frame): (V, 3), (F, 3), (F, 3) and
+            (V,) vertex values of the photometric channel.
         center: (3,) object-frame centre the rotation updates are taken about.
         obs_depth, obs_mask: (H, W) frame depth and mask.
-        gray, ggrad, sdf, sgrad: the ``Observation`` maps, (h, w) / (2, h, w) over its region ``roi``.
+        photo, pgrad, sdf, sgrad: the ``Observation`` maps (photometric channel and its gradient,
+            signed mask distance and its gradient), (h, w) / (2, h, w) over its region ``roi``.
         roi: (2,) frame pixel (x0, y0) of the maps' pixel (0, 0).
-        params: (11,) float64 depth_scale, depth_reject, w_depth, sil_scale, w_sil, photo_scale,
-            w_photo, damping, max_rot (rad), max_trans (m), photo_gate (in depth scales).
+        params: (13,) float64 depth_scale, depth_reject, w_depth, sil_scale, w_sil, photo_scale,
+            w_photo, damping, max_rot (rad), max_trans (m), photo_gate (in depth scales),
+            damping floor (fraction of the mean curvature), object radius (m).
 
     Returns:
         ((N, 4, 4) refined poses, (N,) int64 depth inliers of the last step).
     """
     out = poses.copy()
     inliers = np.zeros(len(poses), np.int64)
-    _run(_refine_parallel, len(poses), poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vgray, center,
-         obs_depth, obs_mask, gray, ggrad, sdf, sgrad, np.asarray(roi, np.float64), int(max_points), int(steps),
+    _run(_refine_parallel, len(poses), poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+         obs_depth, obs_mask, photo, pgrad, sdf, sgrad, np.asarray(roi, np.float64), int(max_points), int(steps),
          params, out, inliers)
     return out, inliers
 

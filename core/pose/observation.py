@@ -5,12 +5,13 @@ into the full-resolution frame (projective association), so the observation is n
 hypothesis; only the renders are. What is prepared here, once per frame:
 
 - ``valid``: mask pixels with a depth reading;
-- ``gray`` (intensity) and the gradient of its blurred copy, for the photometric term;
 - ``sdf``: the signed distance (pixels) to the observed mask boundary, positive outside, and its
   gradient, for the silhouette term;
+- on demand, a photometric channel (intensity, or chromaticity along a model's direction) and the
+  gradient of its blurred copy, for the photometric term (:meth:`Observation.photometric_maps`);
 
-the last two over a region around the mask (``roi``), which is all that renders of hypotheses
-near the object ever look at.
+both over a region around the mask (``roi``), which is all that renders of hypotheses near the
+object ever look at.
 
 :func:`check_frame` gives a bad frame a status string ("no_mask", "empty_mask", "no_depth")
 instead of letting it fail deep inside numpy.
@@ -18,13 +19,46 @@ instead of letting it fail deep inside numpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..camera import check_intrinsics
 
 FRAME_OK = "ok"
+
+CHROMA_OFFSET = 30.0
+"""Added to r + g + b (0-255 each) before dividing: keeps the chromaticity of dark pixels, which
+is mostly sensor noise, near the neutral value instead of amplifying the noise."""
+
+
+def photometric_channel(rgb: np.ndarray, direction: np.ndarray | None = None) -> np.ndarray:
+    """(...) float32 photometric channel of uint8 RGB (..., 3).
+
+    ``direction`` None: intensity in [0, 1]. A (3,) direction: its dot product with the
+    chromaticity ``rgb / (r + g + b + CHROMA_OFFSET)``, which shading (a common factor on the three
+    channels) leaves unchanged. The same function makes the model's vertex values.
+    """
+    c = np.asarray(rgb, np.float32)
+    if direction is None:
+        return (c @ np.array([0.299, 0.587, 0.114], np.float32)) / 255.0
+    chroma = c / (c.sum(axis=-1, keepdims=True) + CHROMA_OFFSET)
+    return (chroma @ np.asarray(direction, np.float32)).astype(np.float32)
+
+
+@contextmanager
+def _single_thread_cv2():
+    """OpenCV's thread pool costs more than it saves on these small images (measured: 3x slower on
+    a busy 2-core machine); run single-threaded and restore the caller's setting."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(threads)
 
 
 @dataclass
@@ -41,10 +75,6 @@ class Observation:
     """(H, W) bool object mask."""
     valid: np.ndarray
     """(H, W) bool: mask & depth > 0."""
-    gray: np.ndarray
-    """(h, w) float32 intensity in [0, 1] over ``roi``."""
-    gray_grad: np.ndarray
-    """(2, h, w) float32 d/du, d/dv of the Gaussian-blurred intensity (``photo_blur``) over ``roi``."""
     sdf: np.ndarray
     """(h, w) float32 signed distance to the mask boundary in pixels (> 0 outside the mask) over ``roi``."""
     sdf_grad: np.ndarray
@@ -52,11 +82,43 @@ class Observation:
     mask_area: int
     """Number of mask pixels."""
     roi: tuple[int, int, int, int] = (0, 0, 0, 0)
-    """(y0, y1, x0, x1): the frame region that ``gray``, ``sdf`` and their gradients cover (the mask's
-    bounding box with a margin); ``gray[0, 0]`` is frame pixel (x0, y0)."""
+    """(y0, y1, x0, x1): the frame region that ``sdf`` and the photometric maps cover (the mask's
+    bounding box with a margin); ``sdf[0, 0]`` is frame pixel (x0, y0)."""
+    photo_blur: float = 1.5
+    """Gaussian sigma (pixels) of the photometric gradient."""
     name: str = ""
     pose: np.ndarray | None = None
     """Ground truth when the frame carries it (never used by the estimator)."""
+    _photo: dict = field(default_factory=dict, repr=False)
+
+    def photometric_maps(self, direction: np.ndarray | None = None,
+                         blur: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """((h, w) channel, (2, h, w) gradient of its blurred copy) over ``roi``; cached.
+
+        Args:
+            direction: (3,) chromaticity direction, or None for intensity.
+            blur: Gaussian sigma (pixels) of the gradient's copy (default ``photo_blur``).
+
+
+        The channel is :func:`photometric_channel` of the frame's RGB. The residual compares the
+        unblurred channel (the model's vertex values are not blurred either, so the optimum is
+        unbiased); the gradient comes from a blurred copy, which widens the basin of the term.
+        """
+        blur = self.photo_blur if blur is None else float(blur)
+        key = (None if direction is None else tuple(np.round(np.asarray(direction, np.float64), 6)), round(blur, 3))
+        if key not in self._photo:
+            import cv2
+
+            y0, y1, x0, x1 = self.roi
+            with _single_thread_cv2():
+                ch = photometric_channel(self.rgb[y0:y1, x0:x1], direction)
+                smooth = cv2.GaussianBlur(ch, (0, 0), blur) if blur > 0 else ch
+                # Sobel with ksize 3 is 8x the central-difference gradient per pixel.
+                grad = np.stack([cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3),
+                                 cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)])
+            grad *= 0.125
+            self._photo[key] = (np.ascontiguousarray(ch), grad)
+        return self._photo[key]
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -119,8 +181,8 @@ def prepare_observation(frame, photo_blur: float = 1.5, roi_margin: float = 0.75
     Args:
         frame: a ``core.sequence.Frame`` (or anything with rgb, depth, K, mask), or an Observation
             (returned unchanged).
-        photo_blur: Gaussian sigma (pixels) applied to the intensity before its gradient; a little
-            blur widens the basin of the photometric term.
+        photo_blur: Gaussian sigma (pixels) applied to the photometric channel before its
+            gradient; a little blur widens the basin of the photometric term.
         roi_margin: the intensity and mask-distance maps cover the mask's bounding box grown by
             this x its larger side (+16 px).
     """
@@ -128,14 +190,8 @@ def prepare_observation(frame, photo_blur: float = 1.5, roi_margin: float = 0.75
 
     if isinstance(frame, Observation):
         return frame
-    # OpenCV's thread pool costs more than it saves on these small images (measured: 3x slower
-    # on a busy 2-core machine); run single-threaded here and restore the caller's setting.
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
+    with _single_thread_cv2():
         return _prepare(frame, photo_blur, roi_margin)
-    finally:
-        cv2.setNumThreads(threads)
 
 
 def _prepare(frame, photo_blur: float, roi_margin: float) -> Observation:
@@ -152,14 +208,6 @@ def _prepare(frame, photo_blur: float, roi_margin: float) -> Observation:
     # step's Gauss-Newton updates.
     y0, y1, x0, x1 = _roi(mask, roi_margin)
     sl = (slice(y0, y1), slice(x0, x1))
-    gray = cv2.cvtColor(rgb[sl], cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    # The residual compares unblurred intensities (the model's vertex intensities are not
-    # blurred either, so the optimum is unbiased); the gradient comes from a blurred copy,
-    # which widens the basin of the term.
-    smooth = cv2.GaussianBlur(gray, (0, 0), photo_blur) if photo_blur > 0 else gray
-    # Sobel with ksize 3 is 8x the central-difference gradient per pixel.
-    ggrad = np.stack([cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)])
-    ggrad *= 0.125
     m8 = mask[sl].astype(np.uint8)
     outside = cv2.distanceTransform(1 - m8, cv2.DIST_L2, cv2.DIST_MASK_5)
     inside = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_5)
@@ -168,7 +216,7 @@ def _prepare(frame, photo_blur: float, roi_margin: float) -> Observation:
     sgrad = np.stack([cv2.Sobel(sdf, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(sdf, cv2.CV_32F, 0, 1, ksize=3)])
     sgrad *= 0.125
     return Observation(
-        rgb=rgb, depth=depth, K=K, mask=mask, valid=mask & (depth > 0), gray=gray, gray_grad=ggrad,
-        sdf=sdf, sdf_grad=sgrad, mask_area=int(np.count_nonzero(mask)), roi=(y0, y1, x0, x1),
+        rgb=rgb, depth=depth, K=K, mask=mask, valid=mask & (depth > 0), sdf=sdf, sdf_grad=sgrad,
+        mask_area=int(np.count_nonzero(mask)), roi=(y0, y1, x0, x1), photo_blur=float(photo_blur),
         name=str(getattr(frame, "name", "")), pose=getattr(frame, "pose", None),
     )

@@ -9,9 +9,10 @@ projection (projective association), on three terms:
 
 - depth: point-to-plane distance to the observed point at the same pixel (Huber, outliers beyond
   ``depth_reject`` dropped); it fixes translation and most of the rotation;
-- photometric: normalised intensity of the frame (blurred, gain/offset-free) minus the model's
-  vertex intensity, through the image gradient; it fixes what geometry cannot (a textured
-  cylinder's rotation about its axis);
+- photometric: the frame's chromaticity along the model's main colour direction (normalised per
+  hypothesis: gain/offset-free) minus the model's vertex value, through the image gradient of a
+  blurred copy; it fixes what geometry cannot (a textured cylinder's rotation about its axis).
+  Chromaticity, not intensity: frame intensity is mostly shading, which the model lacks;
 - silhouette: the observed mask's signed distance at rendered contour points (and at rendered
   points outside the mask), so that poses with little depth overlap still move the right way;
   skipped where an occluder stands in front of the model.
@@ -34,7 +35,7 @@ from ..mesh import ObjectMesh
 from ..raster import get_rasterizer
 from ..se3 import orthonormalize
 from .kernels import refine_batch
-from .observation import Observation, prepare_observation
+from .observation import CHROMA_OFFSET, Observation, photometric_channel, prepare_observation
 from .settings import PoseSettings
 
 
@@ -65,7 +66,8 @@ class ModelArrays:
     vertices: np.ndarray  # (V, 3) float64
     faces: np.ndarray  # (F, 3) int32
     face_normals: np.ndarray  # (F, 3) float64 unit, object frame (0 for degenerate faces)
-    gray: np.ndarray  # (V,) float64 intensity in [0, 1]
+    photo_dir: np.ndarray | None  # (3,) chromaticity direction of the photometric channel; None = intensity
+    photo: np.ndarray  # (V,) float64 vertex values of that channel
     center: np.ndarray  # (3,) bounding-box centre
     radius: float  # bounding-sphere radius about the centre
 
@@ -77,9 +79,31 @@ def model_arrays(mesh: ObjectMesh) -> ModelArrays:
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     length = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.where(length > 1e-20, n / np.maximum(length, 1e-20), 0.0)
-    c = mesh.colors.astype(np.float64) / 255.0
-    gray = 0.299 * c[:, 0] + 0.587 * c[:, 1] + 0.114 * c[:, 2]
-    return ModelArrays(mesh, v, np.ascontiguousarray(f), np.ascontiguousarray(n), gray, mesh.center, mesh.radius)
+    direction = photometric_direction(mesh.colors)
+    photo = photometric_channel(mesh.colors, direction).astype(np.float64)
+    return ModelArrays(mesh, v, np.ascontiguousarray(f), np.ascontiguousarray(n), direction, photo, mesh.center,
+                       mesh.radius)
+
+
+MIN_CHROMA_STD = 0.02
+"""Below this spread of the vertex chromaticity along its main direction the model is taken as
+colourless and the photometric channel falls back to intensity."""
+
+
+def photometric_direction(colors: np.ndarray) -> np.ndarray | None:
+    """(3,) main direction of the vertex chromaticities of uint8 colours (V, 3), or None (grey model).
+
+    The photometric term works on chromaticity along this direction, not on intensity: intensity
+    in a frame is mostly shading, which the model's (baked) vertex colours do not share, and
+    measured here it turned a tracked soup can about its axis by about 10 degrees a frame.
+    """
+    c = np.asarray(colors, np.float64)
+    chroma = c / (c.sum(axis=1, keepdims=True) + CHROMA_OFFSET)
+    chroma -= chroma.mean(axis=0)
+    _, sv, vt = np.linalg.svd(chroma, full_matrices=False)
+    if len(c) < 3 or sv[0] / np.sqrt(len(c)) < MIN_CHROMA_STD:
+        return None
+    return vt[0]
 
 
 class ModelCache:
@@ -93,6 +117,14 @@ class ModelCache:
         if a is None or a.mesh is not mesh or a.vertices.shape[0] != mesh.vertices.shape[0]:
             self._arrays = a = model_arrays(mesh)
         return a
+
+
+def photo_blur_schedule(start: float, end: float, iterations: int) -> list[float]:
+    """Gaussian sigmas of the photometric gradient per iteration: geometric from ``start`` to ``end``."""
+    if iterations <= 1:
+        return [end] * max(iterations, 0)
+    start = max(start, end, 1e-3)
+    return [float(start * (max(end, 1e-3) / start) ** (k / (iterations - 1))) for k in range(iterations)]
 
 
 def check_poses(poses: np.ndarray, name: str = "poses") -> np.ndarray:
@@ -149,10 +181,11 @@ class RenderCompareRefiner:
         self.last_inliers: np.ndarray | None = None
         """(N,) depth inliers of the last Gauss-Newton step of the last call (diagnostics)."""
 
-    def _params(self) -> np.ndarray:
+    def _params(self, radius: float) -> np.ndarray:
         s = self.settings
         return np.array([s.depth_scale, s.depth_reject, s.w_depth, s.sil_scale, s.w_sil, s.photo_scale,
-                         s.w_photo, s.lm_damping, math.radians(s.max_rot_step), s.max_trans_step, s.photo_gate])
+                         s.w_photo, s.lm_damping, math.radians(s.max_rot_step), s.max_trans_step, s.photo_gate,
+                         s.lm_floor, max(radius, 1e-3)])
 
     def refine(self, model: ObjectMesh, frame, poses: np.ndarray, iterations: int) -> np.ndarray:
         """(N, 4, 4) refined poses (see :class:`Refiner`)."""
@@ -162,14 +195,18 @@ class RenderCompareRefiner:
         obs: Observation = prepare_observation(frame, self.settings.photo_blur)
         m = self._models.get(model)
         s = self.settings
-        params = self._params()
+        params = self._params(m.radius)
         inliers = np.zeros(len(P), np.int64)
-        for _ in range(iterations):
+        blurs = photo_blur_schedule(s.photo_blur_start, s.photo_blur, iterations)
+        for it in range(iterations):
+            # Coarse to fine: a wide blur first (a basin of several pixels, for a tracked object
+            # that turned a few degrees), the fine one last (precision).
+            photo, pgrad = obs.photometric_maps(m.photo_dir, blurs[it])
             Kc = crop_intrinsics_batch(obs.K, P, m.center, m.radius, self.crop_size, s.crop_margin)
             r = self.rasterizer.render(model, Kc, P, self.crop_size, self.crop_size, maps=())
             P, inliers = refine_batch(
-                P, r.depth, r.face_ids, Kc, obs.K, m.vertices, m.faces, m.face_normals, m.gray, m.center,
-                obs.depth, obs.mask, obs.gray, obs.gray_grad, obs.sdf, obs.sdf_grad, (obs.roi[2], obs.roi[0]),
+                P, r.depth, r.face_ids, Kc, obs.K, m.vertices, m.faces, m.face_normals, m.photo, m.center,
+                obs.depth, obs.mask, photo, pgrad, obs.sdf, obs.sdf_grad, (obs.roi[2], obs.roi[0]),
                 int(s.max_points), int(s.gn_steps), params)
         self.last_inliers = inliers
         P = P.copy()

@@ -23,6 +23,8 @@ class PoseSettings:
     # ---- refinement (paper: 5 iterations on the first frame, 2 when tracking)
     iters_register: int = field(default=5, metadata={"help": "refinement iterations (renders) per hypothesis on the first frame"})
     iters_track: int = field(default=2, metadata={"help": "refinement iterations per tracked frame"})
+    track_velocity: float = field(default=1.0, metadata={
+        "help": "start tracking from the previous pose moved on by this fraction of the last frame's motion (0 = the paper: the previous pose)"})
     gn_steps: int = field(default=3, metadata={
         "help": "Gauss-Newton steps per iteration (re-associating the rendered points; one render per iteration)"})
     refine_size: int = field(default=64, metadata={"help": "crop side (pixels) of the refinement renders on the first frame"})
@@ -38,8 +40,12 @@ class PoseSettings:
     w_photo: float = field(default=0.3, metadata={"help": "weight of the photometric term"})
     photo_gate: float = field(default=2.0, metadata={
         "help": "photometric term only on points whose depth residual is below this x depth-scale"})
-    photo_blur: float = field(default=1.5, metadata={"help": "Gaussian sigma (pixels) of the observed intensity before its gradient"})
+    photo_blur_start: float = field(default=4.0, metadata={
+        "help": "Gaussian sigma (pixels) of the photometric gradient in the first iteration (coarse to fine down to --photo-blur)"})
+    photo_blur: float = field(default=1.5, metadata={"help": "Gaussian sigma (pixels) of the photometric gradient in the last iteration"})
     lm_damping: float = field(default=1e-3, metadata={"help": "Levenberg-Marquardt damping (fraction of the diagonal)"})
+    lm_floor: float = field(default=0.02, metadata={
+        "help": "damping of every direction by this fraction of the mean curvature (tames directions the data barely constrain)"})
     max_rot_step: float = field(default=12.0, metadata={"help": "largest rotation update per Gauss-Newton step (degrees)"})
     max_trans_step: float = field(default=0.03, metadata={"help": "largest translation update per Gauss-Newton step (m)"})
 
