@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import types
 import typing
 from typing import Any, TypeVar
 
@@ -27,7 +28,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, prefix: 
         kind = hints[f.name]
         origin = typing.get_origin(kind)
         args = typing.get_args(kind)
-        optional = origin is typing.Union and type(None) in args
+        optional = origin in (typing.Union, types.UnionType) and type(None) in args
         if optional:
             kind = next(a for a in args if a is not type(None))
             origin = typing.get_origin(kind)
