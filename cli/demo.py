@@ -26,11 +26,13 @@ from pathlib import Path
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="report folder (default: out/demo)")
-    p.add_argument("--frames", type=int, default=40, help="test frames of the robot sequence")
-    p.add_argument("--turn", type=float, default=180.0, help="total rotation of the object over the sequence (deg)")
+    p.add_argument("--frames", type=int, default=90, help="test frames of the robot sequence")
+    p.add_argument("--turn", type=float, default=270.0,
+                   help="total rotation of the object over the sequence (deg; 3 deg per frame on average by default)")
     p.add_argument("--model-steps", type=int, default=150, help="SDF training steps per model build (paper: 500)")
     p.add_argument("--model-mc-resolution", type=int, default=80, help="marching-cubes resolution per build")
-    p.add_argument("--seed", type=int, default=7, help="seed of the rendered sequence")
+    p.add_argument("--seed", type=int, default=120,
+                   help="seed of the rendered sequence (120: the motion of the bench's mustard_bottle_robot)")
     p.add_argument("--no-blend", action="store_true", help="skip the .blend (Blender scene) output")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
 
