@@ -337,15 +337,19 @@ def plot_timeline(name: str, runs: dict, run_dirs: dict, path: Path) -> Path:
     from ..core.run_folder import read_frames_csv
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    for v, r in runs.items():
-        c = _colors().get(v)
+    styles = ["-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1))]
+    for k, (v, r) in enumerate(runs.items()):
+        c, ls = _colors().get(v), styles[k % len(styles)]
         e = np.asarray(r["per_frame_add_m"], float) * 100
-        a1.plot(np.arange(len(e)), np.minimum(e, 10), color=c, label=v, lw=1.2)
+        a1.plot(np.arange(len(e)), np.minimum(e, 10), color=c, ls=ls, label=v, lw=1.3)
         rows = read_frames_csv(run_dirs[v])
-        a2.plot([row["frame"] for row in rows], [row["seen_iou"] for row in rows], color=c, lw=1.2)
-        for k, fr in enumerate(r["rebuild_frames"]):
-            for ax in (a1, a2):
-                ax.axvline(fr, color=c, ls="--", lw=0.8, alpha=0.7, label="rebuild" if (k == 0 and ax is a1 and v == "full") else None)
+        a2.plot([row["frame"] for row in rows], [row["seen_iou"] for row in rows], color=c, ls=ls, lw=1.3)
+    # Rebuilds of the full method only (the ablations' would hide the curves): ticks on both panels.
+    marked = "full" if "full" in runs else next(iter(runs))
+    for k, fr in enumerate(runs[marked]["rebuild_frames"]):
+        for ax in (a1, a2):
+            ax.axvline(fr, color=_colors().get(marked), ls=(0, (2, 2)), lw=0.7, alpha=0.6,
+                       label=f"{marked}: model rebuilt" if (k == 0 and ax is a1) else None)
     a2.axhline(0.7, color="k", ls=":", lw=0.8, label="T_complete")
     a2.axhline(0.5, color="grey", ls=":", lw=0.8, label="T_conf")
     a1.set_ylabel("ADD error (cm, clipped at 10)")
@@ -354,7 +358,7 @@ def plot_timeline(name: str, runs: dict, run_dirs: dict, path: Path) -> Path:
     a2.set_ylim(0, 1)
     a1.legend(fontsize=7, ncol=3)
     a2.legend(fontsize=7, loc="lower left")
-    a1.set_title(f"{name}: per-frame error and seen IoU (dashed: model rebuilt)")
+    a1.set_title(f"{name}: per-frame ADD error and seen IoU")
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.tight_layout()
