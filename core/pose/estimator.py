@@ -26,6 +26,9 @@ from .scorer import RenderCompareScorer, Scorer, ScoreDetails
 from .selection import Selection, select_pose
 from .settings import PoseSettings
 
+MAX_PREDICTED_DEG = 20.0
+"""Largest frame-to-frame rotation the constant-velocity prediction extrapolates."""
+
 
 @dataclass
 class PoseResult:
@@ -116,16 +119,24 @@ class PoseEstimator:
         return ScoreDetails(score, nan, nan, nan, seen, unc, np.zeros(len(poses), np.int64))
 
     def _predict(self, prev: np.ndarray) -> np.ndarray:
-        """The tracking start: ``prev``, or with ``track_velocity`` > 0 and ``prev`` the last pose this
-        estimator returned, ``prev`` moved on by that fraction of the last frame-to-frame motion."""
+        """The tracking start: ``prev``, or, with ``track_velocity`` > 0 and ``prev`` the last pose this
+        estimator tracked confidently, ``prev`` moved on by that fraction of the last frame-to-frame
+        motion (constant velocity). No prediction after a low-confidence frame or an implausible
+        step (over ``MAX_PREDICTED_DEG`` or one model radius): once lost, extrapolating only flies
+        further away."""
         k = self.settings.track_velocity
         h = self._history
         if k <= 0 or len(h) != 2 or not np.allclose(h[1], prev, atol=1e-9):
             return prev
         from ..se3 import se3_exp, se3_log
 
-        step = se3_log(prev @ np.linalg.inv(h[0]))  # camera-frame motion of the last frame
-        return se3_exp(k * step) @ prev
+        step = k * se3_log(prev @ np.linalg.inv(h[0]))  # camera-frame motion of the last frame
+        c = prev[:3, :3] @ self.model.center + prev[:3, 3]
+        moved = se3_exp(step)
+        shift = moved[:3, :3] @ c + moved[:3, 3] - c  # how far the object centre would move
+        if np.degrees(np.linalg.norm(step[3:])) > MAX_PREDICTED_DEG or np.linalg.norm(shift) > self.model.radius:
+            return prev
+        return moved @ prev
 
     def _bad_frame(self, frame) -> str:
         return check_frame(frame, self.settings.min_valid_pixels)
@@ -200,7 +211,8 @@ class PoseEstimator:
         t3 = time.perf_counter()
         sel = select_pose(d.score, d.seen_iou, d.uncertainty_rate, s.t_u, s.t_s)
         t4 = time.perf_counter()
-        self._history = [prev[0].copy(), P[0].copy()]
+        # Remember the motion only when the result is trusted (it feeds the next prediction).
+        self._history = [prev[0].copy(), P[0].copy()] if not sel.low_confidence else []
         return PoseResult(
             pose=P[0].copy(), score=float(d.score[0]), seen_iou=float(d.seen_iou[0]),
             uncertainty_rate=float(d.uncertainty_rate[0]), low_confidence=sel.low_confidence, status=FRAME_OK,

@@ -109,6 +109,57 @@ def _solve6(H, g, damping, floor, radius):
 
 
 @nb.njit(cache=True)
+def _add_where_weak(H, g, Hp, gp, w, radius, weak):
+    """``H += w P Hp P``, ``g += w P gp`` with ``P`` passing the directions that ``H`` constrains weakly.
+
+    In radius-scaled coordinates (as :func:`_solve6`), ``H = V diag(l) V^T``; direction i passes
+    with factor ``1 / (1 + (l_i / (weak * max l))^2)``. Texture then decides only what geometry
+    cannot (a cylinder's turn about its axis) and cannot pull a well-constrained pose towards a
+    wrong texture match (measured: the power drill lost track with the full photometric term).
+    ``weak`` <= 0 adds the photometric term unfiltered.
+    """
+    if weak <= 0.0:
+        for a in range(6):
+            g[a] += w * gp[a]
+            for b in range(6):
+                H[a, b] += w * Hp[a, b]
+        return
+    sc = np.empty(6)
+    for i in range(6):
+        sc[i] = 1.0 if i < 3 else 1.0 / radius
+    A = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            A[i, j] = (H[i, j] if j >= i else H[j, i]) * sc[i] * sc[j]
+    lam, V = np.linalg.eigh(A)
+    top = max(lam[5], 1e-30)
+    f = np.empty(6)
+    for i in range(6):
+        x = max(lam[i], 0.0) / (weak * top)
+        f[i] = 1.0 / (1.0 + x * x)
+    # In scaled coordinates y = S^-1 x the filter is Q = V diag(f) V^T; in the update's own
+    # coordinates it is P = S Q S^-1. The photometric cost seen through it, of P x, adds
+    # P^T Hp P to the system matrix and P^T gp to the gradient.
+    Pm = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += V[i, k] * f[k] * V[j, k]
+            Pm[i, j] = acc * sc[i] / sc[j]
+    Hsym = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            Hsym[i, j] = Hp[i, j] if j >= i else Hp[j, i]
+    T1 = Pm.T @ Hsym @ Pm
+    t2 = Pm.T @ gp
+    for a in range(6):
+        g[a] += w * t2[a]
+        for b in range(6):
+            H[a, b] += w * T1[a, b]
+
+
+@nb.njit(cache=True)
 def _so3_exp(w):
     th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     R = np.eye(3)
@@ -242,7 +293,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, 
     depth_scale, depth_reject, w_depth = params[0], params[1], params[2]
     sil_scale, w_sil, photo_scale, w_photo = params[3], params[4], params[5], params[6]
     damping, max_rot, max_trans = params[7], params[8], params[9]
-    photo_gate, floor, radius = params[10], params[11], params[12]
+    photo_gate, floor, radius, photo_weak = params[10], params[11], params[12], params[13]
     Himg, Wimg = obs_depth.shape
     Hr, Wr = sdf.shape
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -368,9 +419,11 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, 
         Ht = np.empty((6, 6))
         gt = np.empty(6)
         for a in range(6):
-            gt[a] = w_depth * gd[a] + w_sil * gs[a] + w_photo * gp[a]
+            gt[a] = w_depth * gd[a] + w_sil * gs[a]
             for b in range(6):
-                Ht[a, b] = w_depth * Hd[a, b] + w_sil * Hs[a, b] + w_photo * Hp[a, b]
+                Ht[a, b] = w_depth * Hd[a, b] + w_sil * Hs[a, b]
+        if use_photo:
+            _add_where_weak(Ht, gt, Hp, gp, w_photo, radius, photo_weak)
         dx = _solve6(Ht, gt, damping, floor, radius)
         ok = True
         for a in range(6):
@@ -469,9 +522,10 @@ def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, v
         photo, pgrad, sdf, sgrad: the ``Observation`` maps (photometric channel and its gradient,
             signed mask distance and its gradient), (h, w) / (2, h, w) over its region ``roi``.
         roi: (2,) frame pixel (x0, y0) of the maps' pixel (0, 0).
-        params: (13,) float64 depth_scale, depth_reject, w_depth, sil_scale, w_sil, photo_scale,
+        params: (14,) float64 depth_scale, depth_reject, w_depth, sil_scale, w_sil, photo_scale,
             w_photo, damping, max_rot (rad), max_trans (m), photo_gate (in depth scales),
-            damping floor (fraction of the mean curvature), object radius (m).
+            damping floor (fraction of the mean curvature), object radius (m), photo_weak (see
+            ``_add_where_weak``).
 
     Returns:
         ((N, 4, 4) refined poses, (N,) int64 depth inliers of the last step).

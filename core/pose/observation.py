@@ -40,11 +40,13 @@ def photometric_channel(rgb: np.ndarray, direction: np.ndarray | None = None) ->
     chromaticity ``rgb / (r + g + b + CHROMA_OFFSET)``, which shading (a common factor on the three
     channels) leaves unchanged. The same function makes the model's vertex values.
     """
-    c = np.asarray(rgb, np.float32)
-    if direction is None:
-        return (c @ np.array([0.299, 0.587, 0.114], np.float32)) / 255.0
-    chroma = c / (c.sum(axis=-1, keepdims=True) + CHROMA_OFFSET)
-    return (chroma @ np.asarray(direction, np.float32)).astype(np.float32)
+    c = np.asarray(rgb)
+    r, g, b = (c[..., k].astype(np.float32) for k in range(3))  # channel by channel: a strided
+    if direction is None:                                       # sum over the last axis is slow
+        return (0.299 / 255.0) * r + (0.587 / 255.0) * g + (0.114 / 255.0) * b
+    e = np.asarray(direction, np.float64)
+    num = np.float32(e[0]) * r + np.float32(e[1]) * g + np.float32(e[2]) * b
+    return num / (r + g + b + np.float32(CHROMA_OFFSET))
 
 
 @contextmanager
@@ -105,19 +107,23 @@ class Observation:
         unbiased); the gradient comes from a blurred copy, which widens the basin of the term.
         """
         blur = self.photo_blur if blur is None else float(blur)
-        key = (None if direction is None else tuple(np.round(np.asarray(direction, np.float64), 6)), round(blur, 3))
+        dkey = None if direction is None else tuple(np.round(np.asarray(direction, np.float64), 6))
+        key = (dkey, round(blur, 3))
         if key not in self._photo:
             import cv2
 
-            y0, y1, x0, x1 = self.roi
+            if (dkey, None) not in self._photo:
+                y0, y1, x0, x1 = self.roi
+                self._photo[(dkey, None)] = np.ascontiguousarray(
+                    photometric_channel(self.rgb[y0:y1, x0:x1], direction))
+            ch = self._photo[(dkey, None)]
             with _single_thread_cv2():
-                ch = photometric_channel(self.rgb[y0:y1, x0:x1], direction)
                 smooth = cv2.GaussianBlur(ch, (0, 0), blur) if blur > 0 else ch
                 # Sobel with ksize 3 is 8x the central-difference gradient per pixel.
                 grad = np.stack([cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3),
                                  cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)])
             grad *= 0.125
-            self._photo[key] = (np.ascontiguousarray(ch), grad)
+            self._photo[key] = (ch, grad)
         return self._photo[key]
 
     @property
@@ -175,7 +181,7 @@ def _roi(mask: np.ndarray, margin: float) -> tuple[int, int, int, int]:
     return (max(rows[0] - grow, 0), min(rows[-1] + 1 + grow, H), max(cols[0] - grow, 0), min(cols[-1] + 1 + grow, W))
 
 
-def prepare_observation(frame, photo_blur: float = 1.5, roi_margin: float = 0.75) -> Observation:
+def prepare_observation(frame, photo_blur: float = 1.5, roi_margin: float = 0.5) -> Observation:
     """Build the :class:`Observation` of a frame that :func:`check_frame` passed.
 
     Args:

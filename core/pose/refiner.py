@@ -185,7 +185,7 @@ class RenderCompareRefiner:
         s = self.settings
         return np.array([s.depth_scale, s.depth_reject, s.w_depth, s.sil_scale, s.w_sil, s.photo_scale,
                          s.w_photo, s.lm_damping, math.radians(s.max_rot_step), s.max_trans_step, s.photo_gate,
-                         s.lm_floor, max(radius, 1e-3)])
+                         s.lm_floor, max(radius, 1e-3), s.photo_weak])
 
     def refine(self, model: ObjectMesh, frame, poses: np.ndarray, iterations: int) -> np.ndarray:
         """(N, 4, 4) refined poses (see :class:`Refiner`)."""
@@ -197,17 +197,27 @@ class RenderCompareRefiner:
         s = self.settings
         params = self._params(m.radius)
         inliers = np.zeros(len(P), np.int64)
-        blurs = photo_blur_schedule(s.photo_blur_start, s.photo_blur, iterations)
+        # The photometric term joins for the last ``photo_iters`` iterations only: from a coarse
+        # hypothesis (registration) intensity gradients latch onto the wrong texture, so geometry
+        # goes first. Its blur runs coarse to fine over those iterations.
+        n_photo = min(max(s.photo_iters, 0), iterations)
+        blurs = photo_blur_schedule(s.photo_blur_start, s.photo_blur, n_photo)
+        geometric = params.copy()
+        geometric[6] = 0.0  # w_photo
         for it in range(iterations):
-            # Coarse to fine: a wide blur first (a basin of several pixels, for a tracked object
-            # that turned a few degrees), the fine one last (precision).
-            photo, pgrad = obs.photometric_maps(m.photo_dir, blurs[it])
+            k = it - (iterations - n_photo)
+            if k >= 0:
+                photo, pgrad = obs.photometric_maps(m.photo_dir, blurs[k])
+                it_params = params
+            else:
+                photo, pgrad = obs.photometric_maps(m.photo_dir, s.photo_blur)
+                it_params = geometric
             Kc = crop_intrinsics_batch(obs.K, P, m.center, m.radius, self.crop_size, s.crop_margin)
             r = self.rasterizer.render(model, Kc, P, self.crop_size, self.crop_size, maps=())
             P, inliers = refine_batch(
                 P, r.depth, r.face_ids, Kc, obs.K, m.vertices, m.faces, m.face_normals, m.photo, m.center,
                 obs.depth, obs.mask, photo, pgrad, obs.sdf, obs.sdf_grad, (obs.roi[2], obs.roi[0]),
-                int(s.max_points), int(s.gn_steps), params)
+                int(s.max_points), int(s.gn_steps), it_params)
         self.last_inliers = inliers
         P = P.copy()
         P[:, :3, :3] = orthonormalize(P[:, :3, :3])

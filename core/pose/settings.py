@@ -40,8 +40,12 @@ class PoseSettings:
     w_photo: float = field(default=0.3, metadata={"help": "weight of the photometric term"})
     photo_gate: float = field(default=2.0, metadata={
         "help": "photometric term only on points whose depth residual is below this x depth-scale"})
+    photo_weak: float = field(default=0.05, metadata={
+        "help": "the photometric term acts only along directions whose geometric curvature is below this x the largest (0 = everywhere)"})
+    photo_iters: int = field(default=2, metadata={
+        "help": "the photometric term acts in the last N iterations of a refinement (geometry alone before)"})
     photo_blur_start: float = field(default=4.0, metadata={
-        "help": "Gaussian sigma (pixels) of the photometric gradient in the first iteration (coarse to fine down to --photo-blur)"})
+        "help": "Gaussian sigma (pixels) of the photometric gradient in its first iteration (coarse to fine down to --photo-blur)"})
     photo_blur: float = field(default=1.5, metadata={"help": "Gaussian sigma (pixels) of the photometric gradient in the last iteration"})
     lm_damping: float = field(default=1e-3, metadata={"help": "Levenberg-Marquardt damping (fraction of the diagonal)"})
     lm_floor: float = field(default=0.02, metadata={
@@ -75,7 +79,7 @@ class PoseSettings:
         for name in ("n_views", "n_inplane", "gn_steps", "refine_size", "track_size", "score_size", "max_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PoseSettings.{name}: must be >= 1, got {getattr(self, name)}")
-        for name in ("iters_register", "iters_track", "prune_keep", "prune_after"):
+        for name in ("iters_register", "iters_track", "prune_keep", "prune_after", "photo_iters"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PoseSettings.{name}: must be >= 0, got {getattr(self, name)}")
         for name in ("depth_scale", "depth_reject", "sil_scale", "photo_scale", "crop_margin", "score_depth_tol",
