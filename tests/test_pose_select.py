@@ -150,3 +150,19 @@ def test_unseen_model_side_is_filtered_and_all_unseen_falls_back(scene):
     assert res.ok and res.low_confidence and res.n_kept == 0 and res.pose is not None
     assert res.seen_iou == 0.0 and res.uncertainty_rate == 1.0
 
+
+
+def test_tracking_relocalizes_after_repeated_low_confidence(scene):
+    mesh, frame, T = scene
+    lost = perturb(T, np.zeros(3), [0, 1, 0], 40.0, [0.12, 0.0, 0.0])  # far outside any basin
+    est = PoseEstimator(mesh, PoseSettings(relocalize_after=2))
+    first = est.track(frame, lost)
+    assert first.low_confidence and not first.relocalized
+    second = est.track(frame, first.pose)
+    assert second.relocalized and not second.low_confidence
+    assert np.degrees(geodesic_angle(second.pose, T)) < 2.0
+    never = PoseEstimator(mesh, PoseSettings(relocalize_after=0))
+    r = never.track(frame, lost)
+    for _ in range(3):
+        r = never.track(frame, r.pose)
+        assert not r.relocalized

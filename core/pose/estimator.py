@@ -3,7 +3,10 @@
 ``register(frame)``: hypotheses -> refine each (``iters_register`` iterations) -> score ->
 uncertainty filters (T_u, T_s) -> best, or the unfiltered best flagged ``low_confidence``.
 ``track(frame, prev_pose)``: the previous pose is the only hypothesis, refined ``iters_track``
-times, then measured (seen IoU, uncertainty rate) for the completion logic.
+times, then measured (seen IoU, uncertainty rate) for the completion logic. Two additions to the
+paper's protocol, both settings: a constant-velocity start (``track_velocity``) and, after
+``relocalize_after`` low-confidence frames in a row, a fresh registration that replaces the
+tracked pose when it passes the filters and scores higher.
 
 A bad frame (no mask, empty mask, no valid depth in the mask) gives a :class:`PoseResult` with
 that ``status`` instead of an exception: ``pose`` is None from ``register`` and the previous pose
@@ -51,6 +54,8 @@ class PoseResult:
     n_hypotheses: int = 0
     n_kept: int = 0
     """Hypotheses that passed the uncertainty filters."""
+    relocalized: bool = False
+    """True when tracking had lost confidence and this pose comes from a fresh registration."""
 
     @property
     def ok(self) -> bool:
@@ -95,6 +100,8 @@ class PoseEstimator:
         self.scorer: Scorer = scorer or RenderCompareScorer(s, self._rasterizer)
         self.model = model
         self._history: list[np.ndarray] = []
+        self._low_run = 0
+        self._next_try = self.settings.relocalize_after
         self.set_model(model)
 
     def set_model(self, model: ObjectMesh) -> None:
@@ -213,9 +220,34 @@ class PoseEstimator:
         t4 = time.perf_counter()
         # Remember the motion only when the result is trusted (it feeds the next prediction).
         self._history = [prev[0].copy(), P[0].copy()] if not sel.low_confidence else []
-        return PoseResult(
+        result = PoseResult(
             pose=P[0].copy(), score=float(d.score[0]), seen_iou=float(d.seen_iou[0]),
             uncertainty_rate=float(d.uncertainty_rate[0]), low_confidence=sel.low_confidence, status=FRAME_OK,
             timings={"prepare": t1 - t0, "refine": t2 - t1, "score": t3 - t2, "select": t4 - t3,
                      "total": t4 - t0},
             n_hypotheses=1, n_kept=int(sel.kept.sum()))
+        return self._maybe_relocalize(frame, result)
+
+    def _maybe_relocalize(self, frame, tracked: PoseResult) -> PoseResult:
+        """After ``relocalize_after`` low-confidence tracked frames in a row, register the frame
+        afresh and keep that pose if it passes the filters and outscores the tracked one; on a
+        refusal wait twice as long before the next try (a partial model can keep every pose
+        low-confidence for a while, and each try costs a registration)."""
+        k = self.settings.relocalize_after
+        if k <= 0:
+            return tracked
+        if not tracked.low_confidence:
+            self._low_run, self._next_try = 0, k
+            return tracked
+        self._low_run += 1
+        if self._low_run < self._next_try:
+            return tracked
+        reg = self.register(frame)
+        if reg.ok and not reg.low_confidence and reg.score > tracked.score:
+            self._low_run, self._next_try = 0, k
+            reg.relocalized = True
+            reg.timings["total"] += tracked.timings.get("total", 0.0)
+            return reg
+        self._next_try *= 2
+        self._history = []
+        return tracked

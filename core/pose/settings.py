@@ -25,6 +25,8 @@ class PoseSettings:
     iters_track: int = field(default=2, metadata={"help": "refinement iterations per tracked frame"})
     track_velocity: float = field(default=1.0, metadata={
         "help": "start tracking from the previous pose moved on by this fraction of the last frame's motion (0 = the paper: the previous pose)"})
+    relocalize_after: int = field(default=3, metadata={
+        "help": "after this many low-confidence tracked frames in a row, try a fresh registration (0 = never, the paper)"})
     gn_steps: int = field(default=3, metadata={
         "help": "Gauss-Newton steps per iteration (re-associating the rendered points; one render per iteration)"})
     refine_size: int = field(default=64, metadata={"help": "crop side (pixels) of the refinement renders on the first frame"})
@@ -79,7 +81,7 @@ class PoseSettings:
         for name in ("n_views", "n_inplane", "gn_steps", "refine_size", "track_size", "score_size", "max_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PoseSettings.{name}: must be >= 1, got {getattr(self, name)}")
-        for name in ("iters_register", "iters_track", "prune_keep", "prune_after", "photo_iters"):
+        for name in ("iters_register", "iters_track", "prune_keep", "prune_after", "photo_iters", "relocalize_after"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PoseSettings.{name}: must be >= 0, got {getattr(self, name)}")
         for name in ("depth_scale", "depth_reject", "sil_scale", "photo_scale", "crop_margin", "score_depth_tol",
