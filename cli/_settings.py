@@ -1,7 +1,7 @@
 """Dataclass settings drive the command line: one field, one flag, its docstring the help.
 
-Fields carry their help as ``field(..., metadata={"help": "..."})``. Booleans become
-``--flag/--no-flag``; names use dashes on the command line.
+Fields carry their help as ``field(..., metadata={"help": "..."})``. Booleans that default to
+False become ``--flag``, those that default to True ``--flag/--no-flag``; names use dashes on the command line.
 """
 
 from __future__ import annotations
@@ -33,7 +33,9 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, prefix: 
             kind = next(a for a in args if a is not type(None))
             origin = typing.get_origin(kind)
         dest = prefix.replace("-", "_") + f.name
-        if kind is bool:
+        if kind is bool and not default:
+            group.add_argument(flag, dest=dest, action="store_true", help=help_)
+        elif kind is bool:
             group.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=default,
                                help=help_)
         elif origin is typing.Literal:

@@ -1,14 +1,23 @@
-"""``uapose run --seq SEQ --out RUN --model MESH``: estimate the pose in every frame of a sequence.
+"""``uapose run --seq SEQ --out RUN [options]``: estimate the pose in every frame of a sequence.
 
-This is the model-based start (FoundationPose's setting): the given mesh is taken as a fully
-seen model, frame 0 is registered from the N_v x N_in hypotheses and every later frame is tracked
-from the previous estimate. It writes the RUN folder (``core/run_folder.py``) frame by frame:
-``poses/NNNNNN.txt``, ``frames.csv`` (flushed per frame) and, at the end, ``summary.json`` and
-``model/final.ply``.
+Two paths:
 
-A frame that cannot be used (no mask, empty mask, no depth in the mask) keeps the previous pose
-(nothing is written before the first registration succeeds). A frame without a mask file gets
-the previous pose's projection checked against depth (SPEC section 5).
+- The UA-Pose online loop (default; ``core.online.OnlineRunner``): the model starts from the posed
+  references (``--start refs``, the paper's main case), the first frame (``--first-frame``) or a given
+  mesh (``--start model --model-path MESH``); poses are filtered by uncertainty, confident frames
+  join the memory pool and the model is completed online. ``--baseline``, ``--no-completion``,
+  ``--complete-every-insert``, ``--no-pool-filter`` and ``--geodesic-sampling`` select the paper's
+  Table 2/4 rows. SDF settings take an ``--sdf-`` prefix (``--sdf-steps 500``).
+- The model-based start (``--model MESH``, FoundationPose's setting): the given mesh is taken as a
+  fully seen model, frame 0 is registered from the N_v x N_in hypotheses and every later frame is
+  tracked from the previous estimate; no pool, no completion.
+
+Both write the RUN folder (``core/run_folder.py``) frame by frame: ``poses/NNNNNN.txt``,
+``frames.csv`` (flushed per frame) and, at the end, ``summary.json`` and ``model/final.ply``.
+
+In the model-based path a frame that cannot be used (no mask, empty mask, no depth in the mask)
+keeps the previous pose (nothing is written before the first registration succeeds). A frame
+without a mask file gets the previous pose's projection checked against depth (SPEC section 5).
 """
 
 from __future__ import annotations
@@ -20,19 +29,53 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..core.model.settings import ModelSettings
+    from ..core.online.settings import OnlineSettings
     from ..core.pose.settings import PoseSettings
     from ._settings import add_dataclass_arguments
 
     p.add_argument("--seq", required=True, type=Path, help="sequence folder (SPEC section 8)")
     p.add_argument("--out", required=True, type=Path, help="RUN folder to write")
-    p.add_argument("--model", required=True, type=Path,
-                   help="object mesh (PLY/OBJ/GLB, metres), used as a fully seen model")
-    p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0 = all)")
-    p.add_argument("--quiet", action="store_true", help="no per-frame progress lines")
+    p.add_argument("--model", type=Path, default=None,
+                   help="model-based start: this mesh (PLY/OBJ/GLB, metres) as a fully seen model, tracking only")
+    p.add_argument("--first-frame", action="store_true", help="start from the first frame's RGB-D (same as --start first_frame)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_dataclass_arguments(p, OnlineSettings)
     add_dataclass_arguments(p, PoseSettings)
+    add_dataclass_arguments(p, ModelSettings, prefix="sdf-")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.model is not None:
+        return _run_model_based(args)
+    return _run_online(args)
+
+
+def _run_online(args: argparse.Namespace) -> int:
+    from ..core.model.settings import ModelSettings
+    from ..core.online import OnlineRunner
+    from ..core.online.settings import OnlineSettings
+    from ..core.pose.settings import PoseSettings
+    from ..core.sequence import SequenceError
+    from ._settings import dataclass_from_args
+
+    if args.first_frame:
+        args.start = "first_frame"
+    try:
+        settings = dataclass_from_args(OnlineSettings, args)
+        runner = OnlineRunner(args.seq, args.out, settings, dataclass_from_args(PoseSettings, args),
+                              dataclass_from_args(ModelSettings, args, prefix="sdf-"))
+        summary = runner.run(progress=not args.quiet)
+    except (SequenceError, FileNotFoundError, ValueError) as e:
+        print(f"uapose run: {e}")
+        return 1
+    t = summary.get("timings", {})
+    print(f"uapose run: {summary.get('n_frames')} frames, {summary.get('n_rebuild')} rebuilds, "
+          f"median frame {t.get('median_frame_ms')} ms; wrote {args.out}")
+    return 0
+
+
+def _run_model_based(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..core.mesh import load_mesh
@@ -53,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     est = PoseEstimator(model, settings)
     out: Path = args.out
     (out / "poses").mkdir(parents=True, exist_ok=True)
-    n = len(seq) if args.max_frames <= 0 else min(args.max_frames, len(seq))
+    n = len(seq) if args.max_frames <= 0 else min(args.max_frames, len(seq))  # OnlineSettings.max_frames
     statuses: dict[str, int] = {}
     n_low = 0
     step_ms: list[float] = []

@@ -1,0 +1,32 @@
+"""``uapose run`` drives the online loop from the command line (flags reach the settings)."""
+
+import json
+
+from test_online_e2e import tiny_seq  # noqa: F401  (module fixture: a rasterised 6-frame sequence)
+
+from uapose.cli import main
+from uapose.core.evaluation import evaluate_run
+
+FAST = ["--sdf-steps", "60", "--sdf-batch-rays", "1024", "--sdf-mc-resolution", "48", "--n-views", "12",
+        "--n-inplane", "6", "--iters-register", "3", "--refine-size", "48", "--track-size", "64",
+        "--score-size", "48", "--max-points", "400", "--quiet"]
+
+
+def test_first_frame_start_from_the_command_line(tiny_seq, tmp_path):  # noqa: F811
+    run = tmp_path / "run"
+    assert main(["run", "--seq", str(tiny_seq), "--out", str(run), "--first-frame", "--max-frames", "3",
+                 "--k-views", "5", *FAST]) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["start"] == "first_frame" and summary["n_frames"] == 3
+    assert summary["settings"]["online"]["k_views"] == 5 and summary["settings"]["model"]["steps"] == 60
+    assert summary["settings"]["pose"]["n_views"] == 12
+    assert sorted(p.name for p in (run / "poses").iterdir()) == ["000000.txt", "000001.txt", "000002.txt"]
+    ev = evaluate_run(tiny_seq, run)  # aligned through frame 0 because the run says first_frame
+    assert ev["aligned"] and ev["per_frame"][0]["add_m"] < 1e-6
+    # 6 frames of the sequence, 3 processed: the other 3 count as failures, not skipped.
+    assert ev["n_frames"] == 6 and ev["n_missing"] == 3
+
+
+def test_bad_sequence_is_a_clear_error(tmp_path, capsys):
+    assert main(["run", "--seq", str(tmp_path / "nope"), "--out", str(tmp_path / "run"), "--quiet"]) == 1
+    assert "nope: not a folder" in capsys.readouterr().out
