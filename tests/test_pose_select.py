@@ -166,3 +166,10 @@ def test_tracking_relocalizes_after_repeated_low_confidence(scene):
     for _ in range(3):
         r = never.track(frame, r.pose)
         assert not r.relocalized
+
+
+def test_pruned_registration_still_finds_the_pose(scene):
+    mesh, frame, T = scene
+    res = PoseEstimator(mesh, PoseSettings(prune_keep=16, prune_after=2)).register(frame)
+    assert res.ok and res.n_hypotheses == 504
+    assert np.degrees(geodesic_angle(res.pose, T)) < 2.0 and np.linalg.norm(res.pose[:3, 3] - T[:3, 3]) < 0.003
