@@ -11,8 +11,11 @@ projection (projective association), on three terms:
   ``depth_reject`` dropped); it fixes translation and most of the rotation;
 - photometric: the frame's chromaticity along the model's main colour direction (normalised per
   hypothesis: gain/offset-free) minus the model's vertex value, through the image gradient of a
-  blurred copy; it fixes what geometry cannot (a textured cylinder's rotation about its axis).
-  Chromaticity, not intensity: frame intensity is mostly shading, which the model lacks;
+  blurred copy (coarse to fine). Chromaticity, not intensity: frame intensity is mostly shading,
+  which the model lacks. It joins for the last ``photo_iters`` iterations only and acts only along
+  directions the geometry constrains weakly (``photo_weak``), so it fixes what geometry cannot (a
+  textured cylinder's rotation about its axis) without pulling a well-constrained pose towards a
+  wrong texture match;
 - silhouette: the observed mask's signed distance at rendered contour points (and at rendered
   points outside the mask), so that poses with little depth overlap still move the right way;
   skipped where an occluder stands in front of the model.
