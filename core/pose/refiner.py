@@ -3,7 +3,7 @@
 The paper refines with FoundationPose's network (paper section 3.3); its weights cannot be had
 here (SPEC section 5), so :class:`RenderCompareRefiner` does what the network learnt to do, by
 optimisation: per iteration it renders every hypothesis once on a crop around it, turns the
-rendered pixels into model surface points (with normal and intensity), and runs a few robust
+rendered pixels into model surface points (with normal and colour value), and runs a few robust
 Gauss-Newton / Levenberg-Marquardt steps that re-associate those points with the frame by
 projection (projective association), on three terms:
 
@@ -18,7 +18,7 @@ projection (projective association), on three terms:
   wrong texture match;
 - silhouette: the observed mask's signed distance at rendered contour points (and at rendered
   points outside the mask), so that poses with little depth overlap still move the right way;
-  skipped where an occluder stands in front of the model.
+  outside the mask only where the frame sees past the model point (an occluder must not drag it).
 
 Each step is clipped (``max_rot_step``, ``max_trans_step``), non-finite updates are dropped and
 rotations stay orthonormal. Any learned refiner can replace this one by implementing
