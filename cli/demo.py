@@ -117,7 +117,7 @@ adds the uncertainty-aware pose selection, the memory pool and online completion
   (dashed: the model was rebuilt).
 - `final_model.ply`: UA-Pose's final model (vertex colours + `uncertainty` attribute).
 - Blender: {blend_note} (uncertainty colours: red = seen, grey = unseen).
-- RUN folders: `runs/full`, `runs/baseline` (score again with `uapose eval --seq {seq} --run runs/full`).
+- RUN folders: `runs/full`, `runs/baseline` (score again with `uapose eval --seq {seq} --run {run_dirs['full']}`).
 
 Time: rendering {t_synth:.0f} s, initial model {t_model:.0f} s, UA-Pose {walls['full']:.0f} s, baseline
 {walls['baseline']:.0f} s; total {total:.0f} s.
