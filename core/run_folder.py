@@ -11,12 +11,11 @@
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
 
-from .sequence import SequenceError, read_pose
+from .sequence import SequenceError, read_json, read_pose
 
 FRAME_COLUMNS = ("frame", "seen_iou", "uncertainty_rate", "score", "in_pool", "rebuilt", "ms")
 
@@ -30,13 +29,8 @@ def read_run_poses(run: str | Path, names: list[str]) -> list[np.ndarray | None]
 
 
 def read_summary(run: str | Path) -> dict:
-    p = Path(run) / "summary.json"
-    if not p.is_file():
-        return {}
-    try:
-        return json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise SequenceError(f"{p}: not valid JSON ({e})") from None
+    """RUN/summary.json ({} when absent)."""
+    return read_json(Path(run) / "summary.json")
 
 
 def read_frames_csv(run: str | Path) -> list[dict]:

@@ -64,6 +64,17 @@ def read_K(path: str | Path) -> np.ndarray:
     return K
 
 
+def read_json(path: str | Path) -> dict:
+    """A JSON object from ``path``; {} when the file is absent, :class:`SequenceError` when malformed."""
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise SequenceError(f"{path}: not valid JSON ({e})") from None
+
+
 def write_K(path: str | Path, K: np.ndarray) -> None:
     np.savetxt(path, np.asarray(K, dtype=np.float64), fmt="%.10g")
 
@@ -257,13 +268,7 @@ class Sequence(ViewFolder):
 
     @property
     def meta(self) -> dict:
-        p = self.root / "meta.json"
-        if not p.is_file():
-            return {}
-        try:
-            return json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise SequenceError(f"{p}: not valid JSON ({e})") from None
+        return read_json(self.root / "meta.json")
 
     def gt_poses(self) -> list[np.ndarray | None]:
         return [read_pose(self.pose_dir / f"{n}.txt") if self.has_pose(i) else None
