@@ -6,8 +6,9 @@ import dataclasses
 
 import numpy as np
 import pytest
-from test_pose_scenes import CYL_H, TILTED, box_mesh, cylinder_mesh, make_frame, perturb, pose_at
+from test_pose_scenes import BOX, CYL_H, TILTED, box_mesh, cylinder_mesh, make_frame, perturb, pose_at
 
+from uapose.core.mesh import ObjectMesh
 from uapose.core.pose import PoseSettings, RenderCompareRefiner
 from uapose.core.se3 import geodesic_angle
 
@@ -66,6 +67,28 @@ def test_photometric_term_fixes_rotation_about_a_symmetry_axis():
     assert np.all(rot_blind > 10.0), rot_blind
 
 
+def test_unseen_surface_counts_less_than_seen_surface(box_case):
+    """A partial model's unseen side is a guess: here one visible face of the box bulges out by a
+    2 cm dome and is marked unseen (u = 1). Fitting that dome to the flat observed face shifts the
+    pose by about a centimetre; down-weighted (``w_unseen``), the seen faces keep it within 4 mm."""
+    true, frame, T = box_case
+    cam = -T[:3, :3].T @ T[:3, 3]  # camera centre in the object frame: the -x face is in view
+    v = true.vertices.copy()
+    face = v[:, 0] * np.sign(cam[0]) >= BOX[0] / 2 - 1e-9
+    dome = 1 - ((v[:, 1] / (BOX[1] / 2)) ** 2 + (v[:, 2] / (BOX[2] / 2)) ** 2) / 2
+    v[face, 0] += np.sign(cam[0]) * 0.02 * np.clip(dome[face], 0, 1)
+    guessed = ObjectMesh(v, true.faces, true.colors, face.astype(np.float32))
+    rng = np.random.default_rng(3)
+    start = np.stack([perturb(T, np.zeros(3), rng.normal(size=3), 8.0, rng.normal(size=3) * 0.006) for _ in range(4)])
+    _, tr_plain = _errors(RenderCompareRefiner(PoseSettings(w_unseen=1.0)).refine(guessed, frame, start, 5), T,
+                          np.zeros(3))
+    rot, tr = _errors(RenderCompareRefiner(PoseSettings(w_unseen=0.1)).refine(guessed, frame, start, 5), T,
+                      np.zeros(3))
+    assert np.all(tr_plain > 0.008), tr_plain  # the scene does test something
+    assert np.all(tr < 0.004), tr
+    assert np.all(rot < 2.0), rot
+
+
 def test_refine_handles_hopeless_poses_without_nan(box_case):
     mesh, frame, T = box_case
     off_screen = T.copy()
@@ -109,5 +132,7 @@ def test_settings_validate_their_fields():
         PoseSettings(refine_size=0)
     with pytest.raises(ValueError, match="depth_scale"):
         PoseSettings(depth_scale=-1.0)
+    with pytest.raises(ValueError, match="w_unseen"):
+        PoseSettings(w_unseen=1.5)
     helps = [f.metadata.get("help") for f in dataclasses.fields(PoseSettings)]
     assert all(helps), "every PoseSettings field needs a help text (it drives the CLI)"

@@ -192,9 +192,10 @@ def _row(J, a0, a1, a2, q0, q1, q2):
 
 
 @nb.njit(cache=True)
-def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, max_points,
-            P, Nrm, G, C):
-    """Rendered pixels -> object-frame points, normals, model photometric value, contour flags; returns the count."""
+def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, vweight, max_points,
+            P, Nrm, G, C, W):
+    """Rendered pixels -> object-frame points, normals, model photometric value, contour flags and
+    weights (``vweight`` interpolated); returns the count."""
     h, w = depth_r.shape
     count = 0
     for v in range(h):
@@ -267,6 +268,7 @@ def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, ma
                 bc = 0.0
             ba = 1.0 - bb - bc
             G[m] = ba * vphoto[ia] + bb * vphoto[ib] + bc * vphoto[ic]
+            W[m] = ba * vweight[ia] + bb * vweight[ib] + bc * vweight[ic]
             P[m, 0] = p0
             P[m, 1] = p1
             P[m, 2] = p2
@@ -279,7 +281,7 @@ def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, ma
 
 
 @nb.njit(cache=True)
-def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad, rx0, ry0, steps,
+def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad, rx0, ry0, steps,
               params, half_px):
     """``steps`` robust Gauss-Newton / LM updates of pose ``T`` (4, 4) in place; returns the last inlier count.
 
@@ -396,7 +398,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, 
                 y1 = (vi - cy) * d / fy
                 r = (n0 * (x0 - y0) + n1 * (x1 - y1) + n2 * (x2 - d)) / depth_scale
                 _row(J, n0 / depth_scale, n1 / depth_scale, n2 / depth_scale, q0, q1, q2)
-                _accumulate(Hd, gd, J, r, _huber(r, 1.0))
+                _accumulate(Hd, gd, J, r, W[i] * _huber(r, 1.0))
                 n_in += 1
                 if use_photo and in_roi and abs(r) < photo_gate:
                     # only where the geometry already agrees: far from it the intensity
@@ -405,7 +407,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, 
                     gx = _bilinear(pgrad[0], ur, vr) * ino / photo_scale
                     gy = _bilinear(pgrad[1], ur, vr) * ino / photo_scale
                     _row(J, gx * a00, gy * a11, gx * a02 + gy * a12, q0, q1, q2)
-                    _accumulate(Hp, gp, J, rp, _huber(rp, 1.0))
+                    _accumulate(Hp, gp, J, rp, W[i] * _huber(rp, 1.0))
             if hidden or not in_roi:
                 continue
             s = _bilinear(sdf, ur, vr)
@@ -415,7 +417,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, 
                 gx = _bilinear(sgrad[0], ur, vr) / sil_scale
                 gy = _bilinear(sgrad[1], ur, vr) / sil_scale
                 _row(J, gx * a00, gy * a11, gx * a02 + gy * a12, q0, q1, q2)
-                _accumulate(Hs, gs, J, rs, _huber(rs, 1.0))
+                _accumulate(Hs, gs, J, rs, W[i] * _huber(rs, 1.0))
         Ht = np.empty((6, 6))
         gt = np.empty(6)
         for a in range(6):
@@ -453,7 +455,7 @@ def _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, 
 
 
 @nb.njit(cache=True)
-def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
                 obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
     h, w = depth_r.shape[1], depth_r.shape[2]
     cap = max_points + 4 * (h + w)
@@ -461,13 +463,14 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
     Nrm = np.empty((cap, 3))
     G = np.empty(cap)
     C = np.empty(cap, np.bool_)
+    W = np.empty(cap)
     T = poses[n].copy()
     m = _gather(depth_r[n], face_r[n], Kc[n], T[:3, :3], T[:3, 3], vertices, faces, face_normals, vphoto,
-                max_points, P, Nrm, G, C)
+                vweight, max_points, P, Nrm, G, C, W)
     if m < 6:
         return  # nothing rendered (pose off-screen or behind the camera): leave it as it is
     half_px = 0.5 * K[0, 0] / Kc[n, 0, 0]
-    inliers[n] = _gn_steps(T, P, Nrm, G, C, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad,
+    inliers[n] = _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad,
                            roi[0], roi[1], steps, params, half_px)
     ok = True
     for a in range(4):
@@ -479,10 +482,10 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
 
 
 @nb.njit(parallel=True, cache=True)
-def _refine_parallel(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+def _refine_parallel(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
                      obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
     for n in nb.prange(poses.shape[0]):
-        _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+        _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
                     obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers)
 
 
@@ -507,7 +510,7 @@ def _run(kernel, n, *args):
         nb.set_num_threads(threads)
 
 
-def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
                  obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params):
     """Gather rendered points per hypothesis and run ``steps`` Gauss-Newton updates on each.
 
@@ -517,6 +520,8 @@ def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, v
         Kc: (N, 3, 3) crop intrinsics of the renders; K: (3, 3) intrinsics of the frame.
         vertices, faces, face_normals, vphoto: the model (object frame): (V, 3), (F, 3), (F, 3) and
             (V,) vertex values of the photometric channel.
+        vweight: (V,) vertex weights of every residual (interpolated over faces): low on the
+            model's unseen surface, whose shape and colour are guesses.
         center: (3,) object-frame centre the rotation updates are taken about.
         obs_depth, obs_mask: (H, W) frame depth and mask.
         photo, pgrad, sdf, sgrad: the ``Observation`` maps (photometric channel and its gradient,
@@ -532,7 +537,8 @@ def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, v
     """
     out = poses.copy()
     inliers = np.zeros(len(poses), np.int64)
-    _run(_refine_parallel, len(poses), poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, center,
+    _run(_refine_parallel, len(poses), poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto,
+         np.ascontiguousarray(vweight, np.float64), center,
          obs_depth, obs_mask, photo, pgrad, sdf, sgrad, np.asarray(roi, np.float64), int(max_points), int(steps),
          params, out, inliers)
     return out, inliers

@@ -49,6 +49,8 @@ class PoseSettings:
     photo_blur_start: float = field(default=4.0, metadata={
         "help": "Gaussian sigma (pixels) of the photometric gradient in its first iteration (coarse to fine down to --photo-blur)"})
     photo_blur: float = field(default=1.5, metadata={"help": "Gaussian sigma (pixels) of the photometric gradient in the last iteration"})
+    w_unseen: float = field(default=0.1, metadata={
+        "help": "weight of refinement residuals on the model's unseen surface, relative to seen surface (1 = no weighting, as the paper's learned refiner)"})
     lm_damping: float = field(default=1e-3, metadata={"help": "Levenberg-Marquardt damping (fraction of the diagonal)"})
     lm_floor: float = field(default=0.02, metadata={
         "help": "damping of every direction by this fraction of the mean curvature (tames directions the data barely constrain)"})
@@ -78,6 +80,8 @@ class PoseSettings:
     rasterizer: str = field(default="auto", metadata={"help": "rasteriser backend (core.raster.get_rasterizer)"})
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.w_unseen <= 1.0:
+            raise ValueError(f"PoseSettings.w_unseen: must be in [0, 1], got {self.w_unseen}")
         for name in ("n_views", "n_inplane", "gn_steps", "refine_size", "track_size", "score_size", "max_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PoseSettings.{name}: must be >= 1, got {getattr(self, name)}")
