@@ -35,7 +35,11 @@ def pose_y(deg: float, z: float = 0.5) -> np.ndarray:
 
 def test_admission_rules():
     P0 = pose_y(0)
-    assert admission(0, None, P0, 0.0, 10, 0.5, 30) == (True, "first")  # the first frame always joins
+    assert admission(0, None, P0, 0.9, 10, 0.5, 30) == (True, "first")
+    # A first frame that fails T_conf waits (its registration was not trusted) unless its pose is exact.
+    assert admission(0, None, P0, 0.3, 10, 0.5, 30) == (False, "low_confidence")
+    assert admission(0, None, P0, 0.3, 10, 0.5, 30, trusted=True) == (True, "first")
+    assert admission(0, None, P0, 0.3, 10, 0.5, 30, use_filter=False) == (True, "first")
     assert admission(1, P0, pose_y(9.9), 0.9, 10, 0.5, 30) == (False, "close_view")
     assert admission(1, P0, pose_y(10.5), 0.9, 10, 0.5, 30) == (True, "added")
     assert admission(1, P0, pose_y(30), 0.5, 10, 0.5, 30) == (False, "low_confidence")  # needs > T_conf

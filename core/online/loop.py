@@ -363,7 +363,7 @@ class OnlineRunner:
         if s.uses_pool:
             if frame_ok:
                 est = Frame(frame.rgb, frame.depth, frame.K, frame.mask, pose.copy(), frame.name)
-                joined, reason = self.pool.offer(i, est, iou)
+                joined, reason = self.pool.offer(i, est, iou, trusted=i == 0 and s.start == "first_frame")
             else:
                 reason = status
             if i == 0 and s.start == "first_frame" and joined:

@@ -1,6 +1,9 @@
 """The memory pool P (paper section 3.3, "Memory Pool"; SPEC section 3).
 
-The first frame always joins and fixes the object frame. A later frame joins when
+The first frame joins when its seen IoU exceeds T_conf (the paper: always; a registration that
+failed the uncertainty filters would teach the next rebuild a wrong view, so here it waits for the
+first confident frame), or always when its pose is exact (a first-frame start defines the object
+frame with it). A later frame joins when
 
 - its rotational geodesic distance to the *last frame added* exceeds T_geo (viewpoint novelty), and
 - its seen IoU exceeds T_conf (the image-filtering strategy; off in the ``no_pool_filter`` ablation), and
@@ -36,7 +39,7 @@ class PoolEntry:
 
 
 def admission(pool_size: int, last_pose: np.ndarray | None, pose: np.ndarray, seen_iou: float, t_geo_deg: float,
-              t_conf: float, pool_max: int, use_filter: bool = True) -> tuple[bool, str]:
+              t_conf: float, pool_max: int, use_filter: bool = True, trusted: bool = False) -> tuple[bool, str]:
     """Whether a frame joins the pool, and why (or why not).
 
     Args:
@@ -46,6 +49,7 @@ def admission(pool_size: int, last_pose: np.ndarray | None, pose: np.ndarray, se
         seen_iou: its seen IoU (NaN fails the filter).
         t_geo_deg, t_conf, pool_max: the thresholds T_geo (degrees), T_conf and the pool size limit.
         use_filter: apply the T_conf filter (False: the ``no_pool_filter`` ablation).
+        trusted: the pose is exact, not an estimate (frame 0 of a first-frame start): no T_conf test.
 
     Returns:
         (joins, reason) with reason one of "first", "added", "full", "close_view", "low_confidence", "no_pose".
@@ -55,13 +59,14 @@ def admission(pool_size: int, last_pose: np.ndarray | None, pose: np.ndarray, se
         raise ValueError(f"pose: expected (4, 4), got {pose.shape}")
     if not np.all(np.isfinite(pose)):
         return False, "no_pose"
+    confident = trusted or not use_filter or seen_iou > t_conf  # written so that NaN fails
     if last_pose is None or pool_size == 0:
-        return True, "first"
+        return (True, "first") if confident else (False, "low_confidence")
     if pool_size >= pool_max:
         return False, "full"
     if math.degrees(float(geodesic_angle(last_pose, pose))) <= t_geo_deg:
         return False, "close_view"
-    if use_filter and not (seen_iou > t_conf):  # written so that NaN fails
+    if not confident:
         return False, "low_confidence"
     return True, "added"
 
@@ -86,12 +91,13 @@ class MemoryPool:
     def last(self) -> PoolEntry | None:
         return self.entries[-1] if self.entries else None
 
-    def offer(self, index: int, frame, seen_iou: float) -> tuple[bool, str]:
-        """Offer a frame (its ``pose`` = the estimate); add it when :func:`admission` says so."""
+    def offer(self, index: int, frame, seen_iou: float, trusted: bool = False) -> tuple[bool, str]:
+        """Offer a frame (its ``pose`` = the estimate, or exact when ``trusted``); add it when
+        :func:`admission` says so."""
         self.n_offered += 1
         last = self.last
         joins, reason = admission(len(self.entries), None if last is None else last.pose, frame.pose, seen_iou,
-                                  self.t_geo_deg, self.t_conf, self.pool_max, self.use_filter)
+                                  self.t_geo_deg, self.t_conf, self.pool_max, self.use_filter, trusted)
         if joins:
             self.entries.append(PoolEntry(index=int(index), frame=frame, seen_iou=float(seen_iou)))
             self.n_added += 1
