@@ -89,6 +89,24 @@ def test_unseen_surface_counts_less_than_seen_surface(box_case):
     assert np.all(rot < 2.0), rot
 
 
+def test_unseen_outline_does_not_pull(box_case):
+    """The unseen half of a partial model grown too big (twice as long: the sphere prior's bulge)
+    sticks out of the observed silhouette. Taken as seen, its outline tilts the pose by over 5
+    degrees; marked unseen, the seen half alone places the box."""
+    true, frame, T = box_case
+    v = true.vertices.copy()
+    grown = v[:, 1] > 0
+    v[grown, 1] *= 2.0
+    rng = np.random.default_rng(3)
+    start = np.stack([perturb(T, np.zeros(3), rng.normal(size=3), 8.0, rng.normal(size=3) * 0.006) for _ in range(4)])
+    errors = {}
+    for name, u in (("taken as seen", np.zeros(len(v), np.float32)), ("marked unseen", grown.astype(np.float32))):
+        P = RenderCompareRefiner(PoseSettings()).refine(ObjectMesh(v, true.faces, true.colors, u), frame, start, 5)
+        errors[name] = _errors(P, T, np.zeros(3))
+    assert np.all(errors["taken as seen"][0] > 5.0), errors
+    assert np.all(errors["marked unseen"][0] < 1.0) and np.all(errors["marked unseen"][1] < 0.001), errors
+
+
 def test_refine_handles_hopeless_poses_without_nan(box_case):
     mesh, frame, T = box_case
     off_screen = T.copy()

@@ -192,10 +192,10 @@ def _row(J, a0, a1, a2, q0, q1, q2):
 
 
 @nb.njit(cache=True)
-def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, vweight, max_points,
+def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, vseen, max_points,
             P, Nrm, G, C, W):
     """Rendered pixels -> object-frame points, normals, model photometric value, contour flags and
-    weights (``vweight`` interpolated); returns the count."""
+    weights (``vseen`` interpolated); returns the count."""
     h, w = depth_r.shape
     count = 0
     for v in range(h):
@@ -268,7 +268,7 @@ def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, vw
                 bc = 0.0
             ba = 1.0 - bb - bc
             G[m] = ba * vphoto[ia] + bb * vphoto[ib] + bc * vphoto[ic]
-            W[m] = ba * vweight[ia] + bb * vweight[ib] + bc * vweight[ic]
+            W[m] = ba * vseen[ia] + bb * vseen[ib] + bc * vseen[ic]
             P[m, 0] = p0
             P[m, 1] = p1
             P[m, 2] = p2
@@ -296,6 +296,7 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
     sil_scale, w_sil, photo_scale, w_photo = params[3], params[4], params[5], params[6]
     damping, max_rot, max_trans = params[7], params[8], params[9]
     photo_gate, floor, radius, photo_weak = params[10], params[11], params[12], params[13]
+    w_unseen = params[14]
     Himg, Wimg = obs_depth.shape
     Hr, Wr = sdf.shape
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -371,6 +372,8 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
             if u < 0.0 or v < 0.0 or u > Wimg - 1 or v > Himg - 1:
                 continue
             q0, q1, q2 = x0 - pc0, x1 - pc1, x2 - pc2
+            # Unseen surface is a guess: it counts w_unseen as much as seen surface (W = seen fraction).
+            wp = w_unseen + (1.0 - w_unseen) * W[i]
             ur = u - rx0
             vr = v - ry0
             in_roi = ur >= 0.0 and vr >= 0.0 and ur <= Wr - 1 and vr <= Hr - 1
@@ -398,7 +401,7 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
                 y1 = (vi - cy) * d / fy
                 r = (n0 * (x0 - y0) + n1 * (x1 - y1) + n2 * (x2 - d)) / depth_scale
                 _row(J, n0 / depth_scale, n1 / depth_scale, n2 / depth_scale, q0, q1, q2)
-                _accumulate(Hd, gd, J, r, W[i] * _huber(r, 1.0))
+                _accumulate(Hd, gd, J, r, wp * _huber(r, 1.0))
                 n_in += 1
                 if use_photo and in_roi and abs(r) < photo_gate:
                     # only where the geometry already agrees: far from it the intensity
@@ -407,7 +410,7 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
                     gx = _bilinear(pgrad[0], ur, vr) * ino / photo_scale
                     gy = _bilinear(pgrad[1], ur, vr) * ino / photo_scale
                     _row(J, gx * a00, gy * a11, gx * a02 + gy * a12, q0, q1, q2)
-                    _accumulate(Hp, gp, J, rp, W[i] * _huber(rp, 1.0))
+                    _accumulate(Hp, gp, J, rp, wp * _huber(rp, 1.0))
             if hidden or not in_roi:
                 continue
             s = _bilinear(sdf, ur, vr)
@@ -417,6 +420,8 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
                 gx = _bilinear(sgrad[0], ur, vr) / sil_scale
                 gy = _bilinear(sgrad[1], ur, vr) / sil_scale
                 _row(J, gx * a00, gy * a11, gx * a02 + gy * a12, q0, q1, q2)
+                # Only seen surface has a trustworthy outline: the unseen side of a partial model is
+                # grown from a sphere prior, so its contour says little about where the object ends.
                 _accumulate(Hs, gs, J, rs, W[i] * _huber(rs, 1.0))
         Ht = np.empty((6, 6))
         gt = np.empty(6)
@@ -455,7 +460,7 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
 
 
 @nb.njit(cache=True)
-def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
+def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
                 obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
     h, w = depth_r.shape[1], depth_r.shape[2]
     cap = max_points + 4 * (h + w)
@@ -466,7 +471,7 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
     W = np.empty(cap)
     T = poses[n].copy()
     m = _gather(depth_r[n], face_r[n], Kc[n], T[:3, :3], T[:3, 3], vertices, faces, face_normals, vphoto,
-                vweight, max_points, P, Nrm, G, C, W)
+                vseen, max_points, P, Nrm, G, C, W)
     if m < 6:
         return  # nothing rendered (pose off-screen or behind the camera): leave it as it is
     half_px = 0.5 * K[0, 0] / Kc[n, 0, 0]
@@ -482,10 +487,10 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
 
 
 @nb.njit(parallel=True, cache=True)
-def _refine_parallel(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
+def _refine_parallel(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
                      obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
     for n in nb.prange(poses.shape[0]):
-        _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
+        _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
                     obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers)
 
 
@@ -510,7 +515,7 @@ def _run(kernel, n, *args):
         nb.set_num_threads(threads)
 
 
-def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vweight, center,
+def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
                  obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params):
     """Gather rendered points per hypothesis and run ``steps`` Gauss-Newton updates on each.
 
@@ -520,17 +525,17 @@ def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, v
         Kc: (N, 3, 3) crop intrinsics of the renders; K: (3, 3) intrinsics of the frame.
         vertices, faces, face_normals, vphoto: the model (object frame): (V, 3), (F, 3), (F, 3) and
             (V,) vertex values of the photometric channel.
-        vweight: (V,) vertex weights of every residual (interpolated over faces): low on the
-            model's unseen surface, whose shape and colour are guesses.
+        vseen: (V,) vertex seen fraction (1 - uncertainty), interpolated over faces: residuals on
+            unseen surface, whose shape and colour are guesses, are down-weighted (``w_unseen``).
         center: (3,) object-frame centre the rotation updates are taken about.
         obs_depth, obs_mask: (H, W) frame depth and mask.
         photo, pgrad, sdf, sgrad: the ``Observation`` maps (photometric channel and its gradient,
             signed mask distance and its gradient), (h, w) / (2, h, w) over its region ``roi``.
         roi: (2,) frame pixel (x0, y0) of the maps' pixel (0, 0).
-        params: (14,) float64 depth_scale, depth_reject, w_depth, sil_scale, w_sil, photo_scale,
+        params: (15,) float64 depth_scale, depth_reject, w_depth, sil_scale, w_sil, photo_scale,
             w_photo, damping, max_rot (rad), max_trans (m), photo_gate (in depth scales),
             damping floor (fraction of the mean curvature), object radius (m), photo_weak (see
-            ``_add_where_weak``).
+            ``_add_where_weak``), w_unseen.
 
     Returns:
         ((N, 4, 4) refined poses, (N,) int64 depth inliers of the last step).
@@ -538,7 +543,7 @@ def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, v
     out = poses.copy()
     inliers = np.zeros(len(poses), np.int64)
     _run(_refine_parallel, len(poses), poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto,
-         np.ascontiguousarray(vweight, np.float64), center,
+         np.ascontiguousarray(vseen, np.float64), center,
          obs_depth, obs_mask, photo, pgrad, sdf, sgrad, np.asarray(roi, np.float64), int(max_points), int(steps),
          params, out, inliers)
     return out, inliers

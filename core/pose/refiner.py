@@ -16,10 +16,12 @@ projection (projective association), on three terms:
   directions the geometry constrains weakly (``photo_weak``), so it fixes what geometry cannot (a
   textured cylinder's rotation about its axis) without pulling a well-constrained pose towards a
   wrong texture match;
-- every residual of a point on the model's unseen surface is weighted by ``w_unseen`` (vertex
-  uncertainty interpolated): that surface's shape and colour are the SDF's guesses, and fitting
-  them to the frame pulled a tracked partial model off as soon as its unseen side came into view.
-  Not in the paper, whose learned refiner sees the whole model alike; ``w_unseen = 1`` restores that;
+- the model's unseen surface counts less (vertex uncertainty interpolated): its depth and
+  photometric residuals are weighted by ``w_unseen``, and the silhouette term uses seen surface
+  only. That surface's shape and colour are the SDF's guesses (grown from a sphere prior), and
+  fitting them to the frame pulled a tracked partial model off as soon as its unseen side came
+  into view. Not in the paper, whose learned refiner sees the whole model alike; ``w_unseen = 1``
+  restores that for depth and colour;
 - silhouette: the observed mask's signed distance at rendered contour points (and at rendered
   points outside the mask), so that poses with little depth overlap still move the right way;
   outside the mask only where the frame sees past the model point (an occluder must not drag it).
@@ -192,7 +194,7 @@ class RenderCompareRefiner:
         s = self.settings
         return np.array([s.depth_scale, s.depth_reject, s.w_depth, s.sil_scale, s.w_sil, s.photo_scale,
                          s.w_photo, s.lm_damping, math.radians(s.max_rot_step), s.max_trans_step, s.photo_gate,
-                         s.lm_floor, max(radius, 1e-3), s.photo_weak])
+                         s.lm_floor, max(radius, 1e-3), s.photo_weak, s.w_unseen])
 
     def refine(self, model: ObjectMesh, frame, poses: np.ndarray, iterations: int) -> np.ndarray:
         """(N, 4, 4) refined poses (see :class:`Refiner`)."""
@@ -208,8 +210,7 @@ class RenderCompareRefiner:
         # hypothesis (registration) intensity gradients latch onto the wrong texture, so geometry
         # goes first. Its blur runs coarse to fine over those iterations.
         n_photo = min(max(s.photo_iters, 0), iterations)
-        # Unseen surface (u = 1) is the SDF's guess: it counts w_unseen as much as seen surface.
-        vweight = 1.0 - (1.0 - s.w_unseen) * np.clip(model.uncertainty.astype(np.float64), 0.0, 1.0)
+        vseen = 1.0 - np.clip(model.uncertainty.astype(np.float64), 0.0, 1.0)
         blurs = photo_blur_schedule(s.photo_blur_start, s.photo_blur, n_photo)
         geometric = params.copy()
         geometric[6] = 0.0  # w_photo
@@ -224,7 +225,7 @@ class RenderCompareRefiner:
             Kc = crop_intrinsics_batch(obs.K, P, m.center, m.radius, self.crop_size, s.crop_margin)
             r = self.rasterizer.render(model, Kc, P, self.crop_size, self.crop_size, maps=())
             P, inliers = refine_batch(
-                P, r.depth, r.face_ids, Kc, obs.K, m.vertices, m.faces, m.face_normals, m.photo, vweight, m.center,
+                P, r.depth, r.face_ids, Kc, obs.K, m.vertices, m.faces, m.face_normals, m.photo, vseen, m.center,
                 obs.depth, obs.mask, photo, pgrad, obs.sdf, obs.sdf_grad, (obs.roi[2], obs.roi[0]),
                 int(s.max_points), int(s.gn_steps), it_params)
         self.last_inliers = inliers
