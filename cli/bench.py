@@ -61,8 +61,8 @@ class BenchSettings:
     refs: int = field(default=2, metadata={"help": "posed references per sequence (the paper: 2)"})
     robot_turn: float = field(default=270.0, metadata={"help": "robot motion: total rotation over the sequence (deg)"})
     hand_turn: float = field(default=270.0, metadata={"help": "hand motion: synth 'turn' (mean deg per frame = turn / 60)"})
-    model_steps: int = field(default=200, metadata={
-        "help": "SDF training steps per build (paper: 500; fewer keep the suite within its CPU budget)"})
+    model_steps: int = field(default=500, metadata={
+        "help": "SDF training steps per build (paper: 500; 200 halves the suite's time but its rebuilt models drift: cracker box hand ADD 75.5 vs 98.7)"})
     model_mc_resolution: int = field(default=96, metadata={"help": "marching-cubes resolution per build"})
     model_batch_rays: int = field(default=2048, metadata={"help": "rays per SDF step (paper: 2048)"})
     threads: int = field(default=2, metadata={"help": "torch threads (the machine's cores; others share them)"})
