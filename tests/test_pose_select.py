@@ -168,6 +168,26 @@ def test_tracking_relocalizes_after_repeated_low_confidence(scene):
         assert not r.relocalized
 
 
+def test_an_unseen_view_does_not_relocalize(scene):
+    """The faces in view are unseen (the model knows only the box's far side): the tracked pose is
+    right but low-confidence (uncertainty rate > T_u). A registration finds the 180-degree flip
+    that shows the seen side, which passes the filters and, on a box whose sides look alike
+    (here colourless; the cracker box's front and back to the scorer), outscores the tracked
+    pose. Tracking must keep its pose."""
+    mesh, frame, T = scene
+    cam = -T[:3, :3].T @ T[:3, 3]  # camera centre in the object frame
+    near_side = (mesh.vertices @ cam) > 0
+    half = ObjectMesh(mesh.vertices, mesh.faces, np.full_like(mesh.colors, 128), near_side.astype(np.float32))
+    flip = PoseEstimator(half, PoseSettings()).register(frame)
+    assert not flip.low_confidence and np.degrees(geodesic_angle(flip.pose, T)) > 170  # the trap is there
+    est = PoseEstimator(half, PoseSettings(relocalize_after=1))
+    r = est.track(frame, T)
+    for _ in range(3):
+        assert r.low_confidence and r.uncertainty_rate > 0.5 and not r.relocalized
+        assert np.degrees(geodesic_angle(r.pose, T)) < 1.0
+        r = est.track(frame, r.pose)
+
+
 def test_pruned_registration_still_finds_the_pose(scene):
     mesh, frame, T = scene
     res = PoseEstimator(mesh, PoseSettings(prune_keep=16, prune_after=2)).register(frame)

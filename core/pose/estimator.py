@@ -229,14 +229,21 @@ class PoseEstimator:
         return self._maybe_relocalize(frame, result)
 
     def _maybe_relocalize(self, frame, tracked: PoseResult) -> PoseResult:
-        """After ``relocalize_after`` low-confidence tracked frames in a row, register the frame
-        afresh and keep that pose if it passes the filters and outscores the tracked one; on a
-        refusal wait twice as long before the next try (a partial model can keep every pose
-        low-confidence for a while, and each try costs a registration)."""
+        """After ``relocalize_after`` tracked frames in a row that fail on the model's *seen*
+        surface, register the frame afresh and keep that pose if it passes the filters and
+        outscores the tracked one; on a refusal wait twice as long before the next try (each try
+        costs a registration).
+
+        A frame that is low-confidence because most of the rendered model is unseen (uncertainty
+        rate > T_u) does not count: the object has turned its unknown side to the camera, which is
+        what completion is for. Registering then prefers poses that show the seen side, and on a
+        box that is the 180-degree flip (measured: cracker box, robot motion, without completion,
+        ADD AUC 47 with such frames counted, against 99 for the tracked poses)."""
         k = self.settings.relocalize_after
         if k <= 0:
             return tracked
-        if not tracked.low_confidence:
+        failed_on_seen = tracked.low_confidence and not tracked.uncertainty_rate > self.settings.t_u
+        if not failed_on_seen:
             self._low_run, self._next_try = 0, k
             return tracked
         self._low_run += 1
