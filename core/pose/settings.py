@@ -26,7 +26,7 @@ class PoseSettings:
     track_velocity: float = field(default=1.0, metadata={
         "help": "start tracking from the previous pose moved on by this fraction of the last frame's motion (0 = the paper: the previous pose)"})
     relocalize_after: int = field(default=3, metadata={
-        "help": "after this many low-confidence tracked frames in a row, try a fresh registration (0 = never, the paper)"})
+        "help": "after this many tracked frames in a row that fail the filters on seen surface (seen IoU < T_s with uncertainty rate <= T_u), try a fresh registration (0 = never, the paper)"})
     gn_steps: int = field(default=3, metadata={
         "help": "Gauss-Newton steps per iteration (re-associating the rendered points; one render per iteration)"})
     refine_size: int = field(default=64, metadata={"help": "crop side (pixels) of the refinement renders on the first frame"})
