@@ -5,8 +5,8 @@ uncertainty filters (T_u, T_s) -> best, or the unfiltered best flagged ``low_con
 ``track(frame, prev_pose)``: the previous pose is the only hypothesis, refined ``iters_track``
 times, then measured (seen IoU, uncertainty rate) for the completion logic. Two additions to the
 paper's protocol, both settings: a constant-velocity start (``track_velocity``) and, after
-``relocalize_after`` low-confidence frames in a row, a fresh registration that replaces the
-tracked pose when it passes the filters and scores higher.
+``relocalize_after`` frames in a row that fail the filters on the model's seen surface, a fresh
+registration that replaces the tracked pose when it passes the filters and scores higher.
 
 A bad frame (no mask, empty mask, no valid depth in the mask) gives a :class:`PoseResult` with
 that ``status`` instead of an exception: ``pose`` is None from ``register`` and the previous pose

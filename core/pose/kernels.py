@@ -56,6 +56,22 @@ def _accumulate(H, g, J, r, w):
 
 
 @nb.njit(cache=True)
+def _scaled_full(H, radius):
+    """((6,) scales, (6, 6) full symmetric matrix) of the upper triangle of ``H`` in radius-scaled
+    coordinates: rotation components times ``radius`` (a rotation of phi moves the object's surface
+    by about radius * phi), so translation and rotation compare in metres. ``radius`` = 1 only
+    mirrors the triangle."""
+    sc = np.empty(6)
+    for i in range(6):
+        sc[i] = 1.0 if i < 3 else 1.0 / radius
+    A = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            A[i, j] = (H[i, j] if j >= i else H[j, i]) * sc[i] * sc[j]
+    return sc, A
+
+
+@nb.njit(cache=True)
 def _solve6(H, g, damping, floor, radius):
     """Damped Gauss-Newton step ``-(H' + damping diag(H') + floor mean(diag H') I)^-1 g'`` by Cholesky.
 
@@ -65,19 +81,14 @@ def _solve6(H, g, damping, floor, radius):
     cylinder's turn about its axis, seen without texture) then gets a small step instead of one
     blown up by a near-zero curvature, which made the tracked soup can spin. Zeros when singular.
     """
-    sc = np.empty(6)
-    for i in range(6):
-        sc[i] = 1.0 if i < 3 else 1.0 / radius
-    A = np.empty((6, 6))
+    sc, A = _scaled_full(H, radius)
     gs = np.empty(6)
     tr = 0.0
     for i in range(6):
-        tr += H[i, i] * sc[i] * sc[i]
+        tr += A[i, i]
     eps = floor * tr / 6.0 + 1e-12
     for i in range(6):
         gs[i] = g[i] * sc[i]
-        for j in range(6):
-            A[i, j] = (H[i, j] if j >= i else H[j, i]) * sc[i] * sc[j]
         A[i, i] += damping * A[i, i] + eps
     L = np.zeros((6, 6))
     for i in range(6):
@@ -124,13 +135,7 @@ def _add_where_weak(H, g, Hp, gp, w, radius, weak):
             for b in range(6):
                 H[a, b] += w * Hp[a, b]
         return
-    sc = np.empty(6)
-    for i in range(6):
-        sc[i] = 1.0 if i < 3 else 1.0 / radius
-    A = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            A[i, j] = (H[i, j] if j >= i else H[j, i]) * sc[i] * sc[j]
+    sc, A = _scaled_full(H, radius)
     lam, V = np.linalg.eigh(A)
     top = max(lam[5], 1e-30)
     f = np.empty(6)
@@ -147,10 +152,7 @@ def _add_where_weak(H, g, Hp, gp, w, radius, weak):
             for k in range(6):
                 acc += V[i, k] * f[k] * V[j, k]
             Pm[i, j] = acc * sc[i] / sc[j]
-    Hsym = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            Hsym[i, j] = Hp[i, j] if j >= i else Hp[j, i]
+    _, Hsym = _scaled_full(Hp, 1.0)
     T1 = Pm.T @ Hsym @ Pm
     t2 = Pm.T @ gp
     for a in range(6):
