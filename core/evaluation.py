@@ -8,7 +8,8 @@ import numpy as np
 
 from .metrics import add, adds, align_to_first_frame, auc, chamfer_distance_cm, sample_surface
 from .run_folder import read_run_poses, read_summary
-from .sequence import Sequence, SequenceError
+from .datasets import open_sequence
+from .sequence import SequenceError
 
 N_CD_POINTS = 20000
 
@@ -34,7 +35,7 @@ def evaluate_run(seq_dir: str | Path, run_dir: str | Path, align: str = "auto") 
         n_frames, n_rebuild (None when unknown), aligned, per_frame [{frame, add_m, adds_m, missing}].
         A frame without a pose file scores as a failure (infinite error).
     """
-    seq = Sequence(seq_dir)
+    seq = seq_dir if hasattr(seq_dir, "names") else open_sequence(seq_dir)
     run_dir = Path(run_dir)
     summary = read_summary(run_dir)
     gt = seq.gt_poses()

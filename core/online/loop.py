@@ -29,7 +29,8 @@ import numpy as np
 
 from ..mesh import ObjectMesh, load_mesh
 from ..run_folder import FRAME_COLUMNS, FramesCsvWriter
-from ..sequence import Frame, Sequence, SequenceError, write_pose
+from ..datasets import open_sequence
+from ..sequence import Frame, SequenceError, write_pose
 from .completion import BackgroundBuild, RebuildCancelled, completion_due
 from .pool import MemoryPool
 from .sampling import geodesic_sample, uncertainty_aware_sample
@@ -203,7 +204,8 @@ class OnlineRunner:
     """UA-Pose over one sequence, one frame per :meth:`step`.
 
     Args:
-        seq_dir: the sequence folder (SPEC section 8).
+        seq_dir: the sequence folder (any format ``core.datasets.open_sequence`` reads), or an
+            already opened sequence (e.g. a YCB-Video scene with its object chosen).
         run_dir: the RUN folder to write (created; files of an earlier run there are overwritten).
         settings: loop settings (start, thresholds, variant flags).
         pose_settings: ``core.pose.PoseSettings`` (default: its defaults). The ``baseline`` flag
@@ -218,12 +220,13 @@ class OnlineRunner:
         on_progress: ``on_progress(stage, fraction)`` during builds ("initial model" / "rebuild").
     """
 
-    def __init__(self, seq_dir: str | Path, run_dir: str | Path, settings: OnlineSettings | None = None,
+    def __init__(self, seq_dir, run_dir: str | Path, settings: OnlineSettings | None = None,
                  pose_settings=None, model_settings=None, *, initial_model: ObjectMesh | None = None,
                  builder: Builder | None = None, estimator_factory: Callable | None = None, rasterizer=None,
                  on_progress: Callable[[str, float], None] | None = None) -> None:
         self.settings = settings or OnlineSettings()
-        self.seq = Sequence(seq_dir)
+        # A path, or a sequence already opened by core.datasets.open_sequence (any format).
+        self.seq = seq_dir if hasattr(seq_dir, "names") else open_sequence(seq_dir)
         self.run_dir = Path(run_dir)
         if pose_settings is None:
             from ..pose import PoseSettings
