@@ -17,7 +17,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..sequence import Sequence, SequenceError
+import numpy as np
+
+from ..sequence import Frame, Sequence, SequenceError
 
 FORMATS = ("auto", "spec", "ycbv")
 
@@ -52,3 +54,59 @@ def open_sequence(path: str | Path, object: str | None = None, format: str = "au
     from .ycbv import YcbvSequence
 
     return YcbvSequence(path, object)
+
+
+class FrameList:
+    """Posed views held in memory (references taken from another sequence), with the interface of
+    ``Sequence.refs``: ``root``, ``names``, ``len()``, indexing."""
+
+    def __init__(self, frames: list[Frame], root: str | Path, label: str = "") -> None:
+        self.frames = list(frames)
+        self.root = Path(root)
+        self.names = [f.name for f in self.frames]
+        self.label = label
+        """How the views were chosen, for the RUN summary (e.g. ``0001:000001,000020``)."""
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int) -> Frame:
+        return self.frames[i]
+
+
+def parse_refs_spec(spec: str) -> tuple[Path, list[str] | None]:
+    """``SEQ[:F1,F2,...]`` -> (SEQ, frame stems or indices, None when not given)."""
+    path, _, frames = str(spec).partition(":")
+    return Path(path), [f.strip() for f in frames.split(",") if f.strip()] or None
+
+
+def refs_from(spec: str, object: str | None = None, format: str = "auto", n_default: int = 2) -> FrameList:
+    """Posed references taken from frames of any readable sequence (``--refs-from SEQ[:FRAMES]``).
+
+    Args:
+        spec: ``SEQ`` or ``SEQ:F1,F2`` with frame stems (``000001``) or 0-based indices.
+        object: the object in that sequence (``--refs-object``).
+        n_default: without frames, this many spread evenly over the sequence (first and last for 2).
+    Each chosen frame must have a pose and a mask.
+    """
+    path, frames = parse_refs_spec(spec)
+    seq = open_sequence(path, object=object, format=format)
+    if frames is None:
+        n = len(seq)
+        idx = sorted(set(int(round(k)) for k in np.linspace(0, n - 1, min(n_default, n))))
+    else:
+        idx = []
+        for f in frames:
+            if f in seq.names:
+                idx.append(seq.names.index(f))
+            elif f.lstrip("-").isdigit() and -len(seq) <= int(f) < len(seq):
+                idx.append(int(f) % len(seq))
+            else:
+                raise SequenceError(f"--refs-from: {path} has no frame {f!r} (frames {seq.names[0]}..{seq.names[-1]})")
+    views = []
+    for i in idx:
+        frame = seq[i]
+        if frame.pose is None or frame.mask is None or not frame.mask.any():
+            raise SequenceError(f"--refs-from: frame {seq.names[i]} of {path} needs a pose and a non-empty mask")
+        views.append(frame)
+    return FrameList(views, path, label=f"{path}:{','.join(seq.names[i] for i in idx)}")

@@ -37,7 +37,7 @@ from .sampling import geodesic_sample, uncertainty_aware_sample
 from .settings import OnlineSettings
 
 CSV_COLUMNS = FRAME_COLUMNS + ("name", "pose_ms", "rebuild_ms", "triggered", "pool_size", "model_version",
-                               "low_confidence", "status")
+                               "low_confidence", "status", "ambiguous")
 """frames.csv: the RUN layout's columns first, then the loop's own (readers ignore extra columns)."""
 
 Builder = Callable[[list, Callable[[float], None] | None], ObjectMesh]
@@ -72,6 +72,8 @@ class FrameRecord:
     """Pose estimation alone."""
     rebuild_ms: float = 0.0
     """Synchronous rebuild time spent in this step (0 in the background mode)."""
+    ambiguous: bool = False
+    """A 180-degree flip fits as well and appearance could not tell (``core/pose/flips.py``)."""
 
     def csv_row(self) -> dict:
         return {
@@ -80,7 +82,7 @@ class FrameRecord:
             "in_pool": int(self.in_pool), "rebuilt": int(self.rebuilt), "ms": f"{self.ms:.2f}",
             "pose_ms": f"{self.pose_ms:.2f}", "rebuild_ms": f"{self.rebuild_ms:.1f}", "triggered": int(self.triggered),
             "pool_size": self.pool_size, "model_version": self.model_version,
-            "low_confidence": int(self.low_confidence), "status": self.status,
+            "low_confidence": int(self.low_confidence), "status": self.status, "ambiguous": int(self.ambiguous),
         }
 
 
@@ -354,6 +356,7 @@ class OnlineRunner:
         else:
             result = self.estimator.track(frame, self._prev_pose)
         pose, score, iou, rate, low, status = _result_fields(result)
+        ambiguous = bool(getattr(result, "ambiguous", False))
         if i == 0 and s.start == "first_frame":
             pose = self.T0.copy()  # frame 0 defines the object frame
         pose_ms = (time.perf_counter() - tp) * 1000.0
@@ -364,7 +367,9 @@ class OnlineRunner:
 
         joined, reason = False, "off"
         if s.uses_pool:
-            if frame_ok:
+            if frame_ok and ambiguous:
+                reason = "ambiguous"  # maybe the flip: a rebuild from it would grow the model wrongly
+            elif frame_ok:
                 est = Frame(frame.rgb, frame.depth, frame.K, frame.mask, pose.copy(), frame.name)
                 joined, reason = self.pool.offer(i, est, iou, trusted=i == 0 and s.start == "first_frame")
             else:
@@ -395,7 +400,8 @@ class OnlineRunner:
         rec = FrameRecord(index=i, name=frame.name, pose=pose, score=score, seen_iou=iou, uncertainty_rate=rate,
                           low_confidence=low, status=status, in_pool=joined, pool_reason=reason,
                           pool_size=len(self.pool), triggered=triggered, rebuilt=applied,
-                          model_version=self.model_version, ms=total_ms, pose_ms=pose_ms, rebuild_ms=rebuild_ms)
+                          model_version=self.model_version, ms=total_ms, pose_ms=pose_ms, rebuild_ms=rebuild_ms,
+                          ambiguous=ambiguous)
         self._csv.write(**rec.csv_row())
         self.records.append(rec)
         self.index += 1
@@ -524,6 +530,8 @@ class OnlineRunner:
             "n_frames": len(recs),
             "n_frames_total": self.n_frames,
             "n_rebuild": self.n_rebuild,
+            "n_ambiguous": sum(r.ambiguous for r in recs),
+            "ambiguous_frames": [r.index for r in recs if r.ambiguous],
             "rebuilds": [dataclasses.asdict(b) for b in self.builds],
             "pool": [e.index for e in self.pool.entries],
             "settings": {"online": self.settings.to_dict(), "pose": _settings_dict(self.pose_settings),

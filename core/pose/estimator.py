@@ -24,6 +24,7 @@ from ..mesh import ObjectMesh
 from ..raster import get_rasterizer
 from .hypotheses import first_frame_hypotheses
 from .observation import FRAME_OK, check_frame, prepare_observation
+from .flips import FlipTest, principal_flips
 from .refiner import Refiner, RenderCompareRefiner, check_poses, crop_intrinsics_batch, model_arrays
 from .scorer import RenderCompareScorer, Scorer, ScoreDetails
 from .selection import Selection, select_pose
@@ -56,6 +57,11 @@ class PoseResult:
     """Hypotheses that passed the uncertainty filters."""
     relocalized: bool = False
     """True when tracking had lost confidence and this pose comes from a fresh registration."""
+    ambiguous: bool = False
+    """True when a 180-degree flip of the pose fits the geometry as well and appearance cannot
+    tell them apart (``core/pose/flips.py``): the frame cannot decide between the two."""
+    flipped: bool = False
+    """True when the flip test replaced the pose by one of its flips."""
 
     @property
     def ok(self) -> bool:
@@ -100,6 +106,8 @@ class PoseEstimator:
         self.scorer: Scorer = scorer or RenderCompareScorer(s, self._rasterizer)
         self.model = model
         self._history: list[np.ndarray] = []
+        self._flip_test = FlipTest(self._rasterizer, size=128, margin=s.crop_margin, depth_tol=s.score_depth_tol)
+        self._since_flip_check = 0
         self._low_run = 0
         self._next_try = self.settings.relocalize_after
         self.set_model(model)
@@ -111,8 +119,45 @@ class PoseEstimator:
         if len(model.faces) == 0:
             raise ValueError("model: has no faces")
         self.model = model
+        self._flips = principal_flips(model)
 
     # ------------------------------------------------------------------ helpers
+
+    def _geometry(self, d: ScoreDetails, i: int) -> float:
+        s = self.settings
+        fit = d.depth_fit[i] if np.isfinite(d.depth_fit[i]) else d.score[i]
+        iou = d.iou[i] if np.isfinite(d.iou[i]) else 0.0
+        return float(s.score_w_depth * fit + s.score_w_iou * iou)
+
+    def _check_flips(self, obs, pose: np.ndarray, d: ScoreDetails, i: int, refiner: Refiner, iters: int,
+                     low_confidence: bool) -> tuple[np.ndarray, ScoreDetails, int, bool, bool]:
+        """Test ``pose`` (row ``i`` of details ``d``) against its flips; see ``core/pose/flips.py``.
+
+        Returns (pose, details, row, ambiguous, flipped): the details and row of the chosen pose.
+        """
+        s = self.settings
+        from ..se3 import geodesic_angle
+
+        F = refiner.refine(self.model, obs, pose[None] @ self._flips, iters)
+        df = self._details(obs, F)
+        geo_a = self._geometry(d, i)
+        kept = ~((df.uncertainty_rate > s.t_u) | (df.seen_iou < s.t_s)) | low_confidence
+        far = np.degrees(geodesic_angle(F[:, :3, :3], np.repeat(pose[None, :3, :3], len(F), 0))) > 30.0
+        rivals = [k for k in range(len(F)) if kept[k] and far[k] and self._geometry(df, k) >= geo_a - s.flip_geo_tol]
+        if not rivals:
+            return pose, d, i, False, False
+        verdicts = self._flip_test.compare(self.model, obs, pose, F[rivals])
+        best, gain = None, 0.0
+        undecided = False
+        for k, v in zip(rivals, verdicts):
+            if v.prefers_b(s.flip_min_pixels, s.flip_margin):
+                if v.err_a - v.err_b > gain:
+                    best, gain = k, v.err_a - v.err_b
+            elif not v.prefers_a(s.flip_min_pixels, s.flip_margin):
+                undecided = True
+        if best is not None:
+            return F[best].copy(), df, best, False, True
+        return pose, d, i, undecided, False
 
     def _details(self, obs, poses: np.ndarray) -> ScoreDetails:
         if isinstance(self.scorer, RenderCompareScorer):
@@ -186,12 +231,18 @@ class PoseEstimator:
         sel: Selection = select_pose(d.score, d.seen_iou, d.uncertainty_rate, s.t_u, s.t_s)
         i = sel.index
         t4 = time.perf_counter()
+        pose, ambiguous, flipped = P[i].copy(), False, False
+        if s.flip_test:
+            pose, d, i, ambiguous, flipped = self._check_flips(obs, pose, d, i, self.refiner, s.iters_register,
+                                                               sel.low_confidence)
+        self._since_flip_check = 0
+        t5 = time.perf_counter()
         return PoseResult(
-            pose=P[i].copy(), score=float(d.score[i]), seen_iou=float(d.seen_iou[i]),
+            pose=pose, score=float(d.score[i]), seen_iou=float(d.seen_iou[i]),
             uncertainty_rate=float(d.uncertainty_rate[i]), low_confidence=sel.low_confidence, status=FRAME_OK,
             timings={"hypotheses": t1 - t0, "refine": t2 - t1, "score": t3 - t2, "select": t4 - t3,
-                     "total": t4 - t0},
-            n_hypotheses=n_hyp, n_kept=int(sel.kept.sum()))
+                     "flips": t5 - t4, "total": t5 - t0},
+            n_hypotheses=n_hyp, n_kept=int(sel.kept.sum()), ambiguous=ambiguous, flipped=flipped)
 
     def track(self, frame, prev_pose: np.ndarray) -> PoseResult:
         """Pose of ``frame`` refined from the previous frame's pose (the only hypothesis).
@@ -218,14 +269,25 @@ class PoseEstimator:
         t3 = time.perf_counter()
         sel = select_pose(d.score, d.seen_iou, d.uncertainty_rate, s.t_u, s.t_s)
         t4 = time.perf_counter()
+        pose, i, ambiguous, flipped = P[0].copy(), 0, False, False
+        self._since_flip_check += 1
+        due = s.flip_check_every > 0 and (self._since_flip_check >= s.flip_check_every
+                                          or not d.seen_iou[0] >= s.t_s)
+        if s.flip_test and due:
+            pose, d, i, ambiguous, flipped = self._check_flips(obs, pose, d, 0, self.track_refiner, s.iters_track,
+                                                               sel.low_confidence)
+            self._since_flip_check = 0
+            if flipped:
+                sel = select_pose(d.score[i:i + 1], d.seen_iou[i:i + 1], d.uncertainty_rate[i:i + 1], s.t_u, s.t_s)
+        t5 = time.perf_counter()
         # Remember the motion only when the result is trusted (it feeds the next prediction).
-        self._history = [prev[0].copy(), P[0].copy()] if not sel.low_confidence else []
+        self._history = [prev[0].copy(), pose.copy()] if not (sel.low_confidence or flipped) else []
         result = PoseResult(
-            pose=P[0].copy(), score=float(d.score[0]), seen_iou=float(d.seen_iou[0]),
-            uncertainty_rate=float(d.uncertainty_rate[0]), low_confidence=sel.low_confidence, status=FRAME_OK,
+            pose=pose, score=float(d.score[i]), seen_iou=float(d.seen_iou[i]),
+            uncertainty_rate=float(d.uncertainty_rate[i]), low_confidence=sel.low_confidence, status=FRAME_OK,
             timings={"prepare": t1 - t0, "refine": t2 - t1, "score": t3 - t2, "select": t4 - t3,
-                     "total": t4 - t0},
-            n_hypotheses=1, n_kept=int(sel.kept.sum()))
+                     "flips": t5 - t4, "total": t5 - t0},
+            n_hypotheses=1, n_kept=int(sel.kept.sum()), ambiguous=ambiguous, flipped=flipped)
         return self._maybe_relocalize(frame, result)
 
     def _maybe_relocalize(self, frame, tracked: PoseResult) -> PoseResult:

@@ -66,6 +66,18 @@ class PoseSettings:
     occlusion_aware: bool = field(default=True, metadata={
         "help": "score, seen IoU and uncertainty rate skip rendered pixels hidden by an observed occluder (False: SPEC section 2 literally)"})
 
+    # ---- flips (ours: appearance decides between a pose and its 180-degree flips; core/pose/flips.py)
+    flip_test: bool = field(default=True, metadata={
+        "help": "after registration, test the chosen pose against its 180-degree flips about the model's principal axes by appearance (a*b* colour on the pixels where the two differ)"})
+    flip_geo_tol: float = field(default=0.1, metadata={
+        "help": "a flip is a rival when its geometric score (depth fit + IoU terms) is within this of the pose's"})
+    flip_margin: float = field(default=3.0, metadata={
+        "help": "a rival wins (or loses) when its mean a*b* error on the disagreement pixels is lower (higher) by this"})
+    flip_min_pixels: int = field(default=30, metadata={
+        "help": "fewest disagreement pixels (128 px crop) for the appearance to decide; fewer with a rival = ambiguous"})
+    flip_check_every: int = field(default=10, metadata={
+        "help": "when tracking, re-check the flips every N frames and whenever seen IoU falls below T_s (0 = never)"})
+
     # ---- selection (paper: T_u = T_s = 0.5)
     t_u: float = field(default=0.5, metadata={"help": "T_u: drop a hypothesis whose uncertainty rate exceeds this"})
     t_s: float = field(default=0.5, metadata={"help": "T_s: drop a hypothesis whose seen IoU is below this"})

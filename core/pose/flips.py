@@ -1,0 +1,156 @@
+"""Telling a pose from its 180-degree flips by appearance that survives real light (``docs/pose.md``).
+
+Many objects (boxes, cans, bottles) fit the depth almost as well upside down or turned round: the
+shape cannot decide, the texture must. On real frames a whole-object colour score barely moves
+between a pose and its flip: the two renders agree on most pixels (the bottle is yellow either
+way), and shading, specular highlights and white balance add noise to every pixel. So the test here
+is *differential*:
+
+1. render the pose A and its flip B into the same crop;
+2. give each render the camera's white balance (per-channel gains fitted on its depth inliers);
+3. compare colours in CIELAB's a*b* plane (chroma only: shading and exposure change L*, little
+   else) after a small blur (sensor noise, demosaicing, sub-pixel misalignment);
+4. look only at the pixels where A and B *disagree* (seen surface, depth inliers of both, a*b*
+   apart by more than ``flip_disagree``): there the frame votes for one of them, with the mean
+   (truncated) a*b* distance to the observed colour.
+
+B replaces A when its geometry fits about as well and its error on the disagreement pixels is
+lower by a margin. When the geometry fits both and the disagreement pixels are too few or the
+errors too close, the pose is *ambiguous* (the frame cannot tell; ``PoseResult.ambiguous``).
+
+The flips are rotations by 180 degrees about the model's three principal axes through its centre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mesh import ObjectMesh
+from ..se3 import so3_exp
+from .refiner import ModelCache, crop_intrinsics_batch
+
+AB_CAP = 60.0
+"""a*b* distances are truncated here (a wrong colour counts as wrong, however wrong)."""
+
+
+def principal_flips(mesh: ObjectMesh) -> np.ndarray:
+    """(3, 4, 4) object-frame rotations by 180 degrees about the principal axes through the centre.
+
+    ``pose @ flips[k]`` is pose ``pose`` turned about the object's own axis k (largest extent first).
+    """
+    v = mesh.vertices.astype(np.float64)
+    c = mesh.center
+    _, _, axes = np.linalg.svd(v - v.mean(0), full_matrices=False)
+    out = np.tile(np.eye(4), (3, 1, 1))
+    for k, axis in enumerate(axes):
+        R = so3_exp(np.pi * axis / np.linalg.norm(axis))
+        out[k, :3, :3] = R
+        out[k, :3, 3] = c - R @ c
+    return out
+
+
+def _lab_ab(rgb: np.ndarray, blur: float) -> np.ndarray:
+    """(..., H, W, 2) CIELAB a*b* of float RGB in [0, 255] (blurred by ``blur`` pixels first)."""
+    import cv2
+
+    x = np.clip(rgb.astype(np.float32) / 255.0, 0.0, 1.0)
+    if blur > 0:
+        x = cv2.GaussianBlur(x, (0, 0), blur)
+    return cv2.cvtColor(x, cv2.COLOR_RGB2Lab)[..., 1:]
+
+
+@dataclass
+class FlipVerdict:
+    """The outcome of comparing a pose with one flip of it."""
+
+    n_disagree: int
+    """Pixels where the two renders' colours differ (seen surface, depth inliers of both)."""
+    err_a: float
+    """Mean truncated a*b* distance of pose A's render to the frame on those pixels."""
+    err_b: float
+    """The same for the flip B."""
+
+    def prefers_b(self, min_pixels: int, margin: float) -> bool:
+        return self.n_disagree >= min_pixels and self.err_b < self.err_a - margin
+
+    def prefers_a(self, min_pixels: int, margin: float) -> bool:
+        return self.n_disagree >= min_pixels and self.err_a < self.err_b - margin
+
+
+class FlipTest:
+    """Pairwise appearance comparison of poses in one common crop (see the module docstring).
+
+    Args:
+        rasterizer: a ``core.raster`` backend.
+        size: crop side in pixels.
+        margin: crop side = projected bounding-sphere diameter x this.
+        depth_tol: depth inlier tolerance (m).
+        blur: Gaussian sigma (crop pixels) before the colour comparison.
+        disagree: a*b* distance above which the two renders disagree at a pixel.
+    """
+
+    def __init__(self, rasterizer, size: int = 128, margin: float = 1.2, depth_tol: float = 0.01,
+                 blur: float = 1.5, disagree: float = 15.0) -> None:
+        self.rasterizer = rasterizer
+        self.size = int(size)
+        self.margin = float(margin)
+        self.depth_tol = float(depth_tol)
+        self.blur = float(blur)
+        self.disagree = float(disagree)
+        self._models = ModelCache()
+
+    def _prepare(self, model: ObjectMesh, obs, P: np.ndarray):
+        """Renders of poses P (N, 4, 4) and the frame in one crop around P[0]: (inliers, render a*b*, frame a*b*)."""
+        import cv2
+
+        m = self._models.get(model)
+        Kc = crop_intrinsics_batch(obs.K, P[:1], m.center, m.radius, self.size, self.margin)[0]
+        n, s = len(P), self.size
+        r = self.rasterizer.render(model, np.repeat(Kc[None], n, 0), P, s, s, maps=("rgb", "uncertainty"))
+        # The frame, warped into the crop (Kc = A K, A the frame-to-crop affine).
+        A = (Kc @ np.linalg.inv(obs.K))[:2]
+        rgb = cv2.warpAffine(obs.rgb, A, (s, s), flags=cv2.INTER_LINEAR)
+        depth = cv2.warpAffine(np.nan_to_num(obs.depth.astype(np.float32)), A, (s, s), flags=cv2.INTER_NEAREST)
+        mask = cv2.warpAffine(obs.mask.astype(np.uint8), A, (s, s), flags=cv2.INTER_NEAREST) > 0
+        ab_obs = _lab_ab(rgb, self.blur)
+        erode = np.ones((3, 3), np.uint8)
+        inliers, abs_ = [], []
+        for k in range(n):
+            inl = r.mask[k] & ~r.uncertainty[k] & mask & (depth > 0) & (np.abs(r.depth[k] - depth) < self.depth_tol)
+            # Blur mixes the black background into silhouette pixels: compare away from the edge.
+            inl &= cv2.erode(r.mask[k].astype(np.uint8), erode, iterations=2) > 0
+            rend = r.rgb[k].astype(np.float32)
+            if inl.sum() >= 10:
+                gain = (np.median(rgb[inl].astype(np.float32), 0) + 1.0) / (np.median(rend[inl], 0) + 1.0)
+                rend = rend * np.clip(gain, 0.25, 4.0)
+            inliers.append(inl)
+            abs_.append(_lab_ab(rend, self.blur))
+        return inliers, abs_, ab_obs
+
+    def errors(self, model: ObjectMesh, obs, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """((N,) mean truncated a*b* error on each pose's seen depth inliers, (N,) their counts), one crop."""
+        P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+        inliers, abs_, ab_obs = self._prepare(model, obs, P)
+        err = np.array([np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), AB_CAP).mean() if m.any() else np.inf
+                        for m, a in zip(inliers, abs_)])
+        return err, np.array([int(m.sum()) for m in inliers])
+
+    def compare(self, model: ObjectMesh, obs, pose_a: np.ndarray, poses_b: np.ndarray) -> list[FlipVerdict]:
+        """Compare ``pose_a`` (4, 4) with each of ``poses_b`` (M, 4, 4) on frame ``obs`` (Frame/Observation)."""
+        P = np.concatenate([pose_a[None], np.asarray(poses_b, np.float64).reshape(-1, 4, 4)])
+        inliers, abs_, ab_obs = self._prepare(model, obs, P)
+        n = len(P)
+        out = []
+        for k in range(1, n):
+            both = inliers[0] & inliers[k]
+            dis = both & (np.linalg.norm(abs_[0] - abs_[k], axis=2) > self.disagree)
+            nd = int(dis.sum())
+            if nd == 0:
+                out.append(FlipVerdict(0, float("nan"), float("nan")))
+                continue
+            ea = np.minimum(np.linalg.norm(ab_obs[dis] - abs_[0][dis], axis=1), AB_CAP).mean()
+            eb = np.minimum(np.linalg.norm(ab_obs[dis] - abs_[k][dis], axis=1), AB_CAP).mean()
+            out.append(FlipVerdict(nd, float(ea), float(eb)))
+        return out
