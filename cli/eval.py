@@ -9,7 +9,9 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seq", required=True, type=Path, help="sequence folder (SPEC section 8) with annotated_poses/ and model/")
+    from ._sequence import add_sequence_arguments
+
+    add_sequence_arguments(p)
     p.add_argument("--run", required=True, type=Path, help="RUN folder with poses/NNNNNN.txt")
     p.add_argument("--json", type=Path, default=None, help="write the results to this JSON file")
     p.add_argument("--align", choices=["auto", "first-frame", "none"], default="auto",
@@ -31,7 +33,9 @@ def run(args: argparse.Namespace) -> int:
     from ..core.sequence import SequenceError
 
     try:
-        r = evaluate_run(args.seq, args.run, align=args.align)
+        from ._sequence import open_from_args
+
+        r = evaluate_run(open_from_args(args), args.run, align=args.align)
     except (SequenceError, FileNotFoundError, ValueError) as e:
         print(f"uapose eval: {e}")
         return 1

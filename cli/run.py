@@ -34,7 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..core.pose.settings import PoseSettings
     from ._settings import add_dataclass_arguments
 
-    p.add_argument("--seq", required=True, type=Path, help="sequence folder (SPEC section 8)")
+    from ._sequence import add_sequence_arguments
+
+    add_sequence_arguments(p, refs=True)
     p.add_argument("--out", required=True, type=Path, help="RUN folder to write")
     p.add_argument("--model", type=Path, default=None,
                    help="model-based start: this mesh (PLY/OBJ/GLB, metres) as a fully seen model, tracking only")
@@ -62,8 +64,10 @@ def _run_online(args: argparse.Namespace) -> int:
     if args.first_frame:
         args.start = "first_frame"
     try:
+        from ._sequence import open_from_args
+
         settings = dataclass_from_args(OnlineSettings, args)
-        runner = OnlineRunner(args.seq, args.out, settings, dataclass_from_args(PoseSettings, args),
+        runner = OnlineRunner(open_from_args(args), args.out, settings, dataclass_from_args(PoseSettings, args),
                               dataclass_from_args(ModelSettings, args, prefix="sdf-"))
         summary = runner.run(progress=not args.quiet)
     except (SequenceError, FileNotFoundError, ValueError) as e:
@@ -86,7 +90,9 @@ def _run_model_based(args: argparse.Namespace) -> int:
     from ._settings import dataclass_from_args
 
     try:
-        seq = Sequence(args.seq)
+        from ._sequence import open_from_args
+
+        seq = open_from_args(args)
         model = load_mesh(args.model)
     except (SequenceError, FileNotFoundError, ValueError) as e:
         print(f"uapose run: {e}")

@@ -243,16 +243,26 @@ class ViewFolder:
 class Sequence(ViewFolder):
     """A test sequence folder (SPEC section 8)."""
 
+    format = "spec"
+    object = None
+
     def __init__(self, root: str | Path) -> None:
         super().__init__(root, "annotated_poses")
         if not self.has_mask(0):
             raise SequenceError(f"{self.mask_dir / (self.names[0] + '.png')}: missing (the first frame needs an object mask)")
 
     @property
-    def refs(self) -> ViewFolder | None:
-        """The posed references (``refs/``), or None when the folder has none."""
+    def refs(self):
+        """The posed references: ``refs/`` (None when the folder has none), unless set from elsewhere
+        (``core.datasets.refs_from``)."""
+        if getattr(self, "_refs", None) is not None:
+            return self._refs
         ref_root = self.root / "refs"
         return ViewFolder(ref_root, "poses") if ref_root.is_dir() else None
+
+    @refs.setter
+    def refs(self, views) -> None:
+        self._refs = views
 
     @property
     def model_path(self) -> Path | None:

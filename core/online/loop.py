@@ -524,6 +524,9 @@ class OnlineRunner:
         track = [r for r in recs if r.index > 0 and not r.triggered and not r.rebuilt]
         return {
             "seq": str(self.seq.root),
+            "format": getattr(self.seq, "format", "spec"),
+            "object": getattr(self.seq, "object", None),
+            "refs": getattr(getattr(self.seq, "refs", None), "label", None) if self.settings.start == "refs" else None,
             "start": self.settings.start,
             "variant": self.settings.variant,
             "status": self.status,

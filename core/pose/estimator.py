@@ -123,12 +123,6 @@ class PoseEstimator:
 
     # ------------------------------------------------------------------ helpers
 
-    def _geometry(self, d: ScoreDetails, i: int) -> float:
-        s = self.settings
-        fit = d.depth_fit[i] if np.isfinite(d.depth_fit[i]) else d.score[i]
-        iou = d.iou[i] if np.isfinite(d.iou[i]) else 0.0
-        return float(s.score_w_depth * fit + s.score_w_iou * iou)
-
     def _check_flips(self, obs, pose: np.ndarray, d: ScoreDetails, i: int, refiner: Refiner, iters: int,
                      low_confidence: bool) -> tuple[np.ndarray, ScoreDetails, int, bool, bool]:
         """Test ``pose`` (row ``i`` of details ``d``) against its flips; see ``core/pose/flips.py``.
@@ -140,24 +134,29 @@ class PoseEstimator:
 
         F = refiner.refine(self.model, obs, pose[None] @ self._flips, iters)
         df = self._details(obs, F)
-        geo_a = self._geometry(d, i)
-        kept = ~((df.uncertainty_rate > s.t_u) | (df.seen_iou < s.t_s)) | low_confidence
         far = np.degrees(geodesic_angle(F[:, :3, :3], np.repeat(pose[None, :3, :3], len(F), 0))) > 30.0
-        rivals = [k for k in range(len(F)) if kept[k] and far[k] and self._geometry(df, k) >= geo_a - s.flip_geo_tol]
-        if not rivals:
-            return pose, d, i, False, False
-        verdicts = self._flip_test.compare(self.model, obs, pose, F[rivals])
-        best, gain = None, 0.0
-        undecided = False
-        for k, v in zip(rivals, verdicts):
-            if v.prefers_b(s.flip_min_pixels, s.flip_margin):
-                if v.err_a - v.err_b > gain:
-                    best, gain = k, v.err_a - v.err_b
-            elif not v.prefers_a(s.flip_min_pixels, s.flip_margin):
-                undecided = True
+        # Rivals fit the depth and silhouette about as well, on seen and unseen surface alike.
+        geo = self._flip_test.geometry(self.model, obs, np.concatenate([pose[None], F]))
+        rivals = [k for k in range(len(F)) if far[k] and geo[k + 1] >= geo[0] - s.flip_geo_tol]
+        # A rival whose visible surface is mostly unseen cannot be checked by appearance.
+        checkable = [k for k in rivals if df.uncertainty_rate[k] <= s.t_u]
+        unchecked = [k for k in rivals if k not in checkable]
+        passes = ~((df.uncertainty_rate > s.t_u) | (df.seen_iou < s.t_s)) | low_confidence
+        best, gain, undecided = None, 0.0, False
+        if checkable:
+            for k, v in zip(checkable, self._flip_test.compare(self.model, obs, pose, F[checkable])):
+                if v.prefers_b(s.flip_min_pixels, s.flip_margin):
+                    if passes[k] and v.err_a - v.err_b > gain:
+                        best, gain = k, v.err_a - v.err_b
+                elif not v.prefers_a(s.flip_min_pixels, s.flip_margin):
+                    undecided = True
         if best is not None:
-            return F[best].copy(), df, best, False, True
-        return pose, d, i, undecided, False
+            pose, d, i, undecided = F[best].copy(), df, best, False
+        if unchecked and not undecided:
+            # Only the pose's own seen texture can speak for it: does it explain the colours?
+            explained = self._flip_test.explained(self.model, obs, pose[None])[0][0]
+            undecided = not explained >= s.flip_explained
+        return pose, d, i, undecided, best is not None
 
     def _details(self, obs, poses: np.ndarray) -> ScoreDetails:
         if isinstance(self.scorer, RenderCompareScorer):

@@ -117,8 +117,12 @@ class FlipTest:
         ab_obs = _lab_ab(rgb, self.blur)
         erode = np.ones((3, 3), np.uint8)
         inliers, abs_ = [], []
+        self.last_geometry = np.zeros(n)
         for k in range(n):
-            inl = r.mask[k] & ~r.uncertainty[k] & mask & (depth > 0) & (np.abs(r.depth[k] - depth) < self.depth_tol)
+            fits = r.mask[k] & mask & (depth > 0) & (np.abs(r.depth[k] - depth) < self.depth_tol)
+            # Geometry alone, seen or not: depth-agreeing pixels over the union of both masks.
+            self.last_geometry[k] = fits.sum() / max(1, (r.mask[k] | mask).sum())
+            inl = fits & ~r.uncertainty[k]
             # Blur mixes the black background into silhouette pixels: compare away from the edge.
             inl &= cv2.erode(r.mask[k].astype(np.uint8), erode, iterations=2) > 0
             rend = r.rgb[k].astype(np.float32)
@@ -129,13 +133,29 @@ class FlipTest:
             abs_.append(_lab_ab(rend, self.blur))
         return inliers, abs_, ab_obs
 
-    def errors(self, model: ObjectMesh, obs, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """((N,) mean truncated a*b* error on each pose's seen depth inliers, (N,) their counts), one crop."""
+    def geometry(self, model: ObjectMesh, obs, poses: np.ndarray) -> np.ndarray:
+        """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen surface alike."""
+        self._prepare(model, obs, np.asarray(poses, np.float64).reshape(-1, 4, 4))
+        return self.last_geometry.copy()
+
+    def explained(self, model: ObjectMesh, obs, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How well each pose's seen texture explains the frame's colours, against a flat colour.
+
+        Returns ((N,) 1 - err_texture / err_flat, (N,) seen inlier counts): err_texture is the mean
+        truncated a*b* error of the render on its seen depth inliers, err_flat the same error of one
+        flat colour (the render's mean there). 0 or less: the texture explains nothing (or shows the
+        wrong side); NaN without inliers.
+        """
         P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
         inliers, abs_, ab_obs = self._prepare(model, obs, P)
-        err = np.array([np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), AB_CAP).mean() if m.any() else np.inf
-                        for m, a in zip(inliers, abs_)])
-        return err, np.array([int(m.sum()) for m in inliers])
+        out = np.full(len(P), np.nan)
+        for k, (m, a) in enumerate(zip(inliers, abs_)):
+            if m.sum() < 10:
+                continue
+            tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), AB_CAP).mean()
+            flat = np.minimum(np.linalg.norm(ab_obs[m] - a[m].mean(0), axis=1), AB_CAP).mean()
+            out[k] = 1.0 - tex / max(flat, 1e-6)
+        return out, np.array([int(m.sum()) for m in inliers])
 
     def compare(self, model: ObjectMesh, obs, pose_a: np.ndarray, poses_b: np.ndarray) -> list[FlipVerdict]:
         """Compare ``pose_a`` (4, 4) with each of ``poses_b`` (M, 4, 4) on frame ``obs`` (Frame/Observation)."""

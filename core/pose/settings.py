@@ -69,12 +69,14 @@ class PoseSettings:
     # ---- flips (ours: appearance decides between a pose and its 180-degree flips; core/pose/flips.py)
     flip_test: bool = field(default=True, metadata={
         "help": "after registration, test the chosen pose against its 180-degree flips about the model's principal axes by appearance (a*b* colour on the pixels where the two differ)"})
-    flip_geo_tol: float = field(default=0.1, metadata={
-        "help": "a flip is a rival when its geometric score (depth fit + IoU terms) is within this of the pose's"})
+    flip_geo_tol: float = field(default=0.05, metadata={
+        "help": "a flip is a rival when its geometric fit (depth-agreeing pixels over the mask union, seen and unseen surface) is within this of the pose's"})
     flip_margin: float = field(default=3.0, metadata={
         "help": "a rival wins (or loses) when its mean a*b* error on the disagreement pixels is lower (higher) by this"})
     flip_min_pixels: int = field(default=30, metadata={
         "help": "fewest disagreement pixels (128 px crop) for the appearance to decide; fewer with a rival = ambiguous"})
+    flip_explained: float = field(default=0.1, metadata={
+        "help": "when a rival flip shows mostly unseen surface, the pose counts as decided only if its seen texture explains the frame's colours this much better than a flat colour (1 - error ratio); else ambiguous"})
     flip_check_every: int = field(default=10, metadata={
         "help": "when tracking, re-check the flips every N frames and whenever seen IoU falls below T_s (0 = never)"})
 

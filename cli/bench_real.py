@@ -1,0 +1,180 @@
+"""``uapose bench-real --data DIR [--json OUT]``: pose estimation on real YCB-Video frames.
+
+For every scene folder under ``--data`` (YCB-Video's own layout) and every object in it that has a
+shared YCB scan (moved into the YCB-Video frame, ``core.datasets.ycbv.ycbv_model``), two cases:
+
+- ``model_based``: the full textured scan as a fully seen model; frame 0 registered from the
+  N_v x N_in hypotheses, later frames tracked; no pool, no completion (FoundationPose's setting).
+- ``model_free``: the UA-Pose online loop (full method) from 2 posed references. They come from
+  another scene showing the object when its viewpoint there is within ``--max-ref-angle`` of this
+  scene's first frame (``refs`` = ``"other:ANGLE"``, the smaller angle of the two references),
+  else from the first and last frames of the same scene (``refs`` = ``"same"``).
+
+Per case: ``add_auc``, ``adds_auc`` (0-10 cm, SPEC section 7), ``register_s`` (frame 0),
+``track_ms`` (median tracked frame, rebuild frames excluded), ``n_ambiguous`` (frames flagged
+ambiguous), ``refs``. Printed as each case ends and written to ``--json`` after every case; RUN
+folders go under ``--out`` (default a temporary folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..core.model.settings import ModelSettings
+    from ..core.pose.settings import PoseSettings
+    from ._settings import add_dataclass_arguments
+
+    p.add_argument("--data", required=True, type=Path, help="folder of YCB-Video scene folders (e.g. ../shared/data/ycbv_real)")
+    p.add_argument("--json", type=Path, default=None, help="write the results to this JSON file (after every case)")
+    p.add_argument("--out", type=Path, default=None, help="keep the RUN folders here (default: a temporary folder)")
+    p.add_argument("--objects", nargs="+", default=None, help="only these objects (default: every one with a scan)")
+    p.add_argument("--cases", nargs="+", default=["model_based", "model_free"], choices=["model_based", "model_free"])
+    p.add_argument("--max-ref-angle", type=float, default=95.0,
+                   help="largest viewpoint angle (degrees) between another scene's references and this scene's frame 0")
+    add_dataclass_arguments(p, PoseSettings)
+    add_dataclass_arguments(p, ModelSettings, prefix="sdf-")
+
+
+def viewpoint(T: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """(3,) unit direction from the object centre to the camera, in the object frame, for pose T (4, 4)."""
+    cam = -T[:3, :3].T @ T[:3, 3]
+    d = cam - center
+    return d / np.linalg.norm(d)
+
+
+def viewpoint_angle(T1: np.ndarray, T2: np.ndarray, center: np.ndarray) -> float:
+    """Degrees between the viewing directions of two poses of the same object."""
+    c = float(np.clip(viewpoint(T1, center) @ viewpoint(T2, center), -1.0, 1.0))
+    return float(np.degrees(np.arccos(c)))
+
+
+def scenes(data: Path) -> list[Path]:
+    from ..core.datasets import detect_format
+
+    out = []
+    for p in sorted(data.iterdir()):
+        if p.is_dir():
+            try:
+                if detect_format(p) == "ycbv":
+                    out.append(p)
+            except Exception:
+                continue
+    return out
+
+
+def choose_refs(scene: Path, others: list[Path], obj: str, center: np.ndarray, max_angle: float):
+    """(FrameList, label) of the 2 references for ``obj`` in ``scene`` (see the module docstring)."""
+    from ..core.datasets import FrameList
+    from ..core.datasets.ycbv import YcbvSequence
+    from ..core.sequence import SequenceError
+
+    test = YcbvSequence(scene, obj)
+    T0 = test[0].pose
+    best = None
+    for other in others:
+        try:
+            seq = YcbvSequence(other, obj)
+        except SequenceError:
+            continue  # the object is not in that scene
+        views = [seq[0], seq[len(seq) - 1]]
+        if any(v.pose is None or v.mask is None or not v.mask.any() for v in views):
+            continue
+        angle = min(viewpoint_angle(v.pose, T0, center) for v in views)
+        if angle <= max_angle and (best is None or angle < best[1]):
+            best = (FrameList(views, other, label=f"{other}:{views[0].name},{views[1].name}"), angle)
+    if best is not None:
+        return best[0], f"other:{best[1]:.0f}"
+    views = [test[0], test[len(test) - 1]]
+    return FrameList(views, scene, label=f"{scene}:{views[0].name},{views[1].name}"), "same"
+
+
+def _case(seq, run_dir: Path, online, pose_settings, model_settings) -> dict:
+    from ..core.evaluation import evaluate_run
+    from ..core.online import OnlineRunner
+
+    runner = OnlineRunner(seq, run_dir, online, pose_settings, model_settings)
+    summary = runner.run(progress=False)
+    r = evaluate_run(seq, run_dir)
+    t = summary.get("timings", {})
+    return {
+        "add_auc": r["add_auc"], "adds_auc": r["adds_auc"], "cd_cm": r["cd_cm"],
+        "register_s": (t.get("register_ms") or 0.0) / 1000.0, "track_ms": t.get("median_frame_ms"),
+        "n_ambiguous": summary.get("n_ambiguous", 0), "n_rebuild": summary.get("n_rebuild", 0),
+        "n_frames": r["n_frames"],
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..core.datasets.ycbv import YCBV_CLASSES, YcbvSequence, read_meta, ycbv_model
+    from ..core.mesh import load_mesh
+    from ..core.model.settings import ModelSettings
+    from ..core.online.settings import OnlineSettings
+    from ..core.pose.settings import PoseSettings
+    from ..core.sequence import SequenceError
+    from ._settings import dataclass_from_args
+
+    if not args.data.is_dir():
+        print(f"uapose bench-real: {args.data}: not a folder")
+        return 2
+    all_scenes = scenes(args.data)
+    if not all_scenes:
+        print(f"uapose bench-real: {args.data}: no YCB-Video scene folders in it")
+        return 2
+    pose_settings = dataclass_from_args(PoseSettings, args)
+    model_settings = dataclass_from_args(ModelSettings, args, prefix="sdf-")
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="uapose_bench_real_"))
+    results: dict[str, dict] = {}
+    t_start = time.perf_counter()
+    print(f"{'case':<46} {'ADD':>6} {'ADD-S':>6} {'reg s':>6} {'trk ms':>7} {'amb':>4}  refs")
+    for scene in all_scenes:
+        first = sorted(scene.glob("*-meta.mat"))[0]
+        objects = [YCBV_CLASSES[c - 1] for c in read_meta(first)["cls"] if 1 <= c <= len(YCBV_CLASSES)]
+        for obj in objects:
+            if args.objects and obj not in args.objects:
+                continue
+            try:
+                model_path = ycbv_model(obj)
+            except FileNotFoundError:
+                continue  # no scan of this object
+            center = load_mesh(model_path).center
+            for case in args.cases:
+                key = f"{scene.name}/{obj}/{case}"
+                try:
+                    seq = YcbvSequence(scene, obj)
+                    run_dir = out / scene.name / obj / case
+                    if case == "model_based":
+                        online = OnlineSettings(start="model", model_path=str(model_path), no_completion=True)
+                        refs = "none"
+                    else:
+                        seq.refs, refs = choose_refs(scene, [s for s in all_scenes if s != scene], obj, center,
+                                                     args.max_ref_angle)
+                        online = OnlineSettings(start="refs")
+                    r = _case(seq, run_dir, online, pose_settings, model_settings)
+                    r["refs"] = refs
+                except SequenceError as e:
+                    r = {"error": str(e)}
+                results[key] = r
+                if "error" in r:
+                    print(f"{key:<46} error: {r['error']}")
+                else:
+                    print(f"{key:<46} {r['add_auc']:>6.2f} {r['adds_auc']:>6.2f} {r['register_s']:>6.2f} "
+                          f"{(r['track_ms'] or float('nan')):>7.1f} {r['n_ambiguous']:>4}  {r['refs']}", flush=True)
+                if args.json:
+                    args.json.parent.mkdir(parents=True, exist_ok=True)
+                    args.json.write_text(json.dumps(results, indent=1))
+    for case in args.cases:
+        rows = [r for k, r in results.items() if k.endswith(case) and "error" not in r]
+        if rows:
+            print(f"{case}: mean ADD {np.mean([r['add_auc'] for r in rows]):.2f}  ADD-S "
+                  f"{np.mean([r['adds_auc'] for r in rows]):.2f}  min ADD {min(r['add_auc'] for r in rows):.2f} "
+                  f"over {len(rows)} cases")
+    print(f"bench-real: {time.perf_counter() - t_start:.0f} s; RUN folders in {out}")
+    return 0

@@ -1,0 +1,112 @@
+"""Flip discrimination (core/pose/flips.py): closed-form ray-cast boxes under changed light, and a real frame.
+
+The box is its own geometric twin under every 180-degree flip about its axes, so only appearance can
+decide; the frames get a white balance, a shading ramp and a gamma that the model's colours do not share.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_pose_scenes import BOX, H, TILTED, W, box_mesh, make_frame, pose_at
+
+from uapose.core.mesh import ObjectMesh
+from uapose.core.pose import PoseEstimator, PoseSettings
+from uapose.core.pose.flips import FlipTest, principal_flips
+from uapose.core.raster import get_rasterizer
+from uapose.core.se3 import geodesic_angle
+from uapose.core.sequence import Frame
+
+REAL = __import__("conftest").SHARED / "data" / "ycbv_real"
+
+
+def relit(frame: Frame, gains=(1.25, 1.0, 0.7), gamma: float = 1.15) -> Frame:
+    """The frame under other light: per-channel camera gains, a left-to-right shading ramp, a gamma."""
+    x = frame.rgb.astype(np.float64) / 255.0
+    ramp = np.linspace(0.65, 1.1, W)[None, :, None]
+    x = np.clip(x * ramp * np.asarray(gains), 0, 1) ** gamma
+    rgb = np.round(x * 255).astype(np.uint8)
+    return Frame(rgb, frame.depth, frame.K, frame.mask, frame.pose, frame.name)
+
+
+@pytest.fixture(scope="module")
+def box_scene():
+    T = pose_at(TILTED, [0.0, 0.01, 0.5], [0, 0, 0])
+    return box_mesh(), relit(make_frame("box", T, background=0.9)), T
+
+
+def test_principal_flips_are_half_turns_that_map_the_box_onto_itself():
+    mesh = box_mesh(4)
+    F = principal_flips(mesh)
+    for Fk in F:
+        R = Fk[:3, :3]
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.isclose(np.linalg.det(R), 1.0)
+        assert np.isclose(np.degrees(np.arccos((np.trace(R) - 1) / 2)), 180.0, atol=1e-6)
+        moved = mesh.vertices @ R.T + Fk[:3, 3]
+        assert np.allclose(np.sort(np.abs(moved), axis=0), np.sort(np.abs(mesh.vertices), axis=0), atol=1e-6)
+    # largest extent first: the first axis is the box's long (z) side
+    assert abs(np.linalg.svd(mesh.vertices - mesh.vertices.mean(0))[2][0][2]) > 0.99
+
+
+def test_flip_test_prefers_the_true_pose_under_other_light(box_scene):
+    mesh, frame, T = box_scene
+    flips = T[None] @ principal_flips(mesh)
+    test = FlipTest(get_rasterizer())
+    for v in test.compare(mesh, frame, T, flips):
+        assert v.prefers_a(30, 3.0), v
+    for Fk in flips:  # and from the wrong side, it asks for the true pose
+        (v,) = test.compare(mesh, frame, Fk, T[None])
+        assert v.prefers_b(30, 3.0), v
+
+
+def test_registration_picks_the_true_twin_of_a_box(box_scene):
+    mesh, frame, T = box_scene
+    r = PoseEstimator(mesh).register(frame)
+    assert np.degrees(geodesic_angle(r.pose[:3, :3], T[:3, :3])) < 5.0
+    assert not r.ambiguous
+
+
+def test_flip_test_off_is_the_old_registration(box_scene):
+    mesh, frame, T = box_scene
+    r = PoseEstimator(mesh, PoseSettings(flip_test=False)).register(frame)
+    assert "flips" not in r.timings or r.timings["flips"] < 1e-3
+    assert not r.flipped and not r.ambiguous
+
+
+def test_a_view_of_only_unseen_surface_is_flagged_ambiguous(box_scene):
+    mesh, frame, T = box_scene
+    # Mark every vertex the camera faces as unseen: the frame shows only the model's unknown side.
+    cam = -T[:3, :3].T @ T[:3, 3]
+    normals = np.zeros_like(mesh.vertices)
+    v, f = mesh.vertices.astype(np.float64), mesh.faces
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    for k in range(3):
+        np.add.at(normals, f[:, k], n)
+    facing = np.einsum("ij,ij->i", normals, cam - v) > 0
+    unseen = ObjectMesh(mesh.vertices, mesh.faces, mesh.colors, facing.astype(np.float32))
+    assert 0.2 < facing.mean() < 0.8
+    r = PoseEstimator(unseen).register(frame)
+    assert r.ambiguous
+    seen = PoseEstimator(mesh).track(frame, T)
+    assert not seen.ambiguous  # the same frame with the texture known decides
+
+
+@pytest.mark.slow
+def test_real_frame_mustard_bottle_is_not_taken_for_its_flip():
+    """YCB-Video 0050 frame 1: the bottle's front and back fit the depth alike; the label must decide."""
+    if not (REAL / "0050").is_dir():
+        pytest.skip(f"real YCB-Video frames not found at {REAL}")
+    from uapose.core.datasets import open_sequence
+    from uapose.core.mesh import load_mesh
+
+    seq = open_sequence(REAL / "0050", object="006_mustard_bottle")
+    frame = seq[0]
+    mesh = load_mesh(seq.model_path)
+    est = PoseEstimator(mesh)
+    twin = est.refiner.refine(mesh, frame, frame.pose[None] @ principal_flips(mesh)[:1], 5)[0]
+    true = est.refiner.refine(mesh, frame, frame.pose[None], 5)[0]
+    assert np.degrees(geodesic_angle(twin[:3, :3], frame.pose[:3, :3])) > 150  # a real twin, not the pose again
+    (v,) = FlipTest(get_rasterizer()).compare(mesh, frame, twin, true[None])
+    assert v.prefers_b(30, 3.0), v
+    r = est.register(frame)
+    assert np.degrees(geodesic_angle(r.pose[:3, :3], frame.pose[:3, :3])) < 10.0
