@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -38,6 +39,43 @@ def decode_instances(rgba: np.ndarray) -> np.ndarray:
     q = np.clip(np.rint(rgba[..., :3] * 3.0), 0, 3).astype(np.int16)
     ids = q[..., 0] + 4 * q[..., 1] + 16 * q[..., 2]
     return np.where(rgba[..., 3] > 0.5, ids, 0).astype(np.int16)
+
+
+@dataclass(frozen=True)
+class LightRig:
+    """Up to 4 directional lights plus ambient, in world axes (z up), linear RGB.
+
+    Workbench renders it as a studio light of its own (a ``.sl`` file in the scene's temporary
+    folder, loaded into Blender's studio-light list and removed again on close, so the user's
+    preferences and config folder are never touched); Cycles / EEVEE give the first two
+    directions and colours to their two area lights.
+    """
+
+    directions: tuple[tuple[float, float, float], ...]
+    """unit vectors from the scene towards each light"""
+    colors: tuple[tuple[float, float, float], ...]
+    """diffuse colour (strength) of each light"""
+    ambient: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    intensity: float = 1.0
+    """scales every light (Workbench's studio-light intensity)"""
+    background_tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """multiplies the world colour (the unlit background stands for walls lit by the same light)"""
+
+    def studio_light_text(self) -> str:
+        """The rig as a Blender studio light file (format of ``bpy.ops.preferences.studiolight_new``)."""
+        lines = ["Version 1"] + [f"light_ambient.{a} {v:.6f}" for a, v in zip("xyz", self.ambient)]
+        for i in range(4):
+            on = i < len(self.directions)
+            # Studio lights live in a y-up frame: world (x, y, z) is studio (x, z, -y) (measured on
+            # lit planes with world-space lighting on; a rotation, so handedness is kept).
+            w = self.directions[i] if on else (0.0, 0.0, 0.0)
+            vec = (w[0], w[2], -w[1])
+            col = self.colors[i] if on else (0.0, 0.0, 0.0)
+            lines += [f"light[{i}].flag {int(on)}", f"light[{i}].smooth 0.300000"]
+            lines += [f"light[{i}].col.{a} {v:.6f}" for a, v in zip("xyz", col)]
+            lines += [f"light[{i}].spec.{a} {0.3 * v:.6f}" for a, v in zip("xyz", col)]  # mild highlights
+            lines += [f"light[{i}].vec.{a} {v:.6f}" for a, v in zip("xyz", vec)]
+        return "\n".join(lines) + "\n"
 
 
 class RenderScene:
@@ -84,6 +122,7 @@ class RenderScene:
         sc.view_layers[0].use_pass_z = True
         world = bpy.data.worlds.new(name + "_world")
         world.color = background
+        self.background = tuple(float(c) for c in background)
         self._own("worlds", world)
         sc.world = world
         cam_data = bpy.data.cameras.new(name + "_camera")
@@ -104,6 +143,9 @@ class RenderScene:
         sh.show_specular_highlight = True
         sh.use_world_space_lighting = True
         self._lights: list = []
+        self._rig: LightRig | None = None
+        self._studio_light = None  # the loaded studio light of the current rig (Workbench)
+        self._rig_count = 0
         if engine in ("cycles", "eevee"):
             self._setup_lights()
         self.set_lighting(0.0, 1.0)
@@ -240,19 +282,69 @@ class RenderScene:
     def set_lighting(self, angle: float, intensity: float) -> None:
         """Lighting variation: rotate the light about the world z axis by ``angle`` (radians) and
         scale its strength by ``intensity``. Workbench rotates its studio light; Cycles / EEVEE
-        move and scale their area lights."""
+        move and scale their area lights. Applies to the light rig of :meth:`set_light_rig` when
+        one is set (its intensity times ``intensity``), else to the default lights."""
         sh = self.scene.display.shading
         sh.studiolight_rotate_z = float(np.clip(angle, -np.pi, np.pi))
-        self.intensity = float(intensity)
+        rig = self._rig
+        self.intensity = float(intensity) * (rig.intensity if rig is not None else 1.0)
         if self._lights:
             import mathutils
 
             for i, ob in enumerate(self._lights):
-                a = angle + (0.8 if i == 0 else -2.2)
-                ob.location = (2.0 * np.cos(a), 2.0 * np.sin(a), 2.5 if i == 0 else 1.5)
+                if rig is None:
+                    a = angle + (0.8 if i == 0 else -2.2)
+                    ob.location = (2.0 * np.cos(a), 2.0 * np.sin(a), 2.5 if i == 0 else 1.5)
+                    ob.data.color = (1.0, 1.0, 1.0)
+                    ob.data.energy = (60.0 if i == 0 else 25.0) * intensity
+                else:
+                    j = min(i, len(rig.directions) - 1)
+                    d = np.asarray(rig.directions[j], np.float64)
+                    c, s_ = np.cos(angle), np.sin(angle)
+                    d = np.array([c * d[0] - s_ * d[1], s_ * d[0] + c * d[1], d[2]])
+                    ob.location = tuple(3.0 * d / np.linalg.norm(d))
+                    col = np.asarray(rig.colors[j], np.float64) if j == i else np.zeros(3)
+                    peak = float(col.max()) if col.max() > 0 else 1.0
+                    ob.data.color = tuple(col / peak)
+                    # Energy follows the rig's strength relative to Workbench's key (0.55 = the 60 W light).
+                    ob.data.energy = 60.0 * peak / 0.55 * self.intensity
                 direction = -mathutils.Vector(ob.location)
                 ob.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
-                ob.data.energy = (60.0 if i == 0 else 25.0) * intensity
+
+    def set_light_rig(self, rig: LightRig | None) -> None:
+        """Light the scene with ``rig`` from now on (None: back to the default lights).
+
+        Takes effect with the next :meth:`set_lighting` call for Cycles / EEVEE; Workbench switches
+        its studio light at once.
+        """
+        import bpy
+
+        self._rig = rig
+        tint = rig.background_tint if rig is not None else (1.0, 1.0, 1.0)
+        world = self.scene.world
+        world.color = tuple(b * t for b, t in zip(self.background, tint))
+        if self.engine != "workbench":
+            bg = world.node_tree.nodes.get("Background") if world.node_tree is not None else None
+            if bg is not None:
+                bg.inputs["Color"].default_value = (*world.color, 1.0)
+            return
+        prefs = bpy.context.preferences
+        old = self._studio_light
+        sh = self.scene.display.shading
+        if rig is None:
+            sh.studio_light = "Default"
+            self._studio_light = None
+        else:
+            self._rig_count += 1
+            path = self.tmp / f"{self.scene.name}_rig{self._rig_count % 2}.sl"  # alternate: never reload the name in use
+            path.write_text(rig.studio_light_text())
+            self._studio_light = prefs.studio_lights.load(str(path), "STUDIO")
+            sh.studio_light = self._studio_light.name
+        if old is not None:
+            try:
+                prefs.studio_lights.remove(old)
+            except (ReferenceError, RuntimeError):
+                pass
 
     def close(self) -> None:
         """Remove every datablock this scene created, and its temporary folder."""
@@ -260,6 +352,8 @@ class RenderScene:
 
         if self.scene is None:
             return
+        if self._studio_light is not None:
+            self.set_light_rig(None)
         for collection, block in reversed(self._owned):
             try:
                 getattr(bpy.data, collection).remove(block)

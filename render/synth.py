@@ -8,6 +8,11 @@ and writes, frame by frame: ``rgb/``, ``depth/`` (Kinect-like noise unless ``noi
 ``cam_K.txt``, ``refs/`` (posed references from a narrow range of viewpoints around frame 0's
 viewpoint, occluders hidden, poses in the ground-truth object frame), ``model/`` (the mesh and
 its attribution) and ``meta.json``. The same settings and seed give byte-identical files.
+
+``appearance = "real"`` (the default) lights the references and the test frames differently and
+passes the RGB through a camera model (gain, white balance, gamma, noise, motion blur;
+:mod:`.appearance`), so that appearance terms are not flattered by colours that match the texture
+exactly; ``"clean"`` renders as before (default studio light, the renderer's colours).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 
 from ..core.se3 import look_at_rotation, make_transform, so3_exp
 from ..core.sequence import Frame, write_frame, write_K
+from .appearance import AppearancePlan, AppearanceRanges, apply_camera, image_motion, light_rig, plan_appearance
 from .assets import TexturedMesh, load_textured_mesh
 from .motion import MOTIONS, Trajectory, rotation_travel
 from .noise import KinectNoise, apply_kinect_noise
@@ -37,6 +43,9 @@ DEFAULT_MESH = PACKAGE_ROOT / "assets" / "006_mustard_bottle" / "006_mustard_bot
 SHARED_YCB = PACKAGE_ROOT.parent / "shared" / "assets" / "ycb"
 
 ID_OBJECT, ID_TABLE, ID_OCCLUDER, ID_DISTRACTOR0 = 1, 2, 3, 4
+# Appearance draws get streams of their own (keyed by the seed), so the clean mode's draws, and
+# the depth noise in both modes, are the same as before the appearance model existed.
+APPEARANCE_STREAM, CAMERA_NOISE_STREAM = 0xA9E, 0xA9F
 
 
 @dataclass
@@ -66,7 +75,11 @@ class SynthSettings:
     table: bool = field(default=True, metadata={"help": "table plane under the scene"})
     turn: float = field(default=270.0, metadata={"help": "robot: total rotation over the sequence (deg); hand: mean deg per frame = turn / 60"})
     noise: Literal["kinect", "none"] = field(default="kinect", metadata={"help": "depth noise model (parameters go to meta.json)"})
-    light_jitter: float = field(default=0.2, metadata={"help": "lighting variation: light rotation (rad) and relative strength range"})
+    appearance: Literal["real", "clean"] = field(
+        default="real", metadata={"help": "real: references and test frames under different, drifting lights, camera gain / "
+                                          "white balance / gamma jitter, RGB noise, motion blur (all in meta.json); "
+                                          "clean: the renderer's colours under the default light (the output before issue 12)"})
+    light_jitter: float = field(default=0.2, metadata={"help": "clean appearance: per-view light rotation (rad) and relative strength range (real: smooth drift instead)"})
     max_texture: int = field(default=1024, metadata={"help": "downscale textures to this side once (0 = full 4096 px)"})
     quiet: bool = field(default=False, metadata={"help": "no progress output"})
 
@@ -182,6 +195,8 @@ def synthesize(settings: SynthSettings) -> Path:
         raise ValueError(f"motion: expected one of {sorted(MOTIONS)}, got {s.motion!r}")
     if s.noise not in ("kinect", "none"):
         raise ValueError(f"noise: expected 'kinect' or 'none', got {s.noise!r}")
+    if s.appearance not in ("real", "clean"):
+        raise ValueError(f"appearance: expected 'real' or 'clean', got {s.appearance!r}")
     if s.refs < 0 or s.distractors < 0:
         raise ValueError(f"refs, distractors: must be >= 0, got {s.refs}, {s.distractors}")
     mesh_path = Path(s.mesh)
@@ -229,6 +244,11 @@ def synthesize(settings: SynthSettings) -> Path:
     light = np.stack([rng_light.uniform(-1, 1, s.frames + s.refs) * s.light_jitter,
                       1.0 + rng_light.uniform(-1, 1, s.frames + s.refs) * s.light_jitter / 2], 1)
     noise = KinectNoise()
+    plan: AppearancePlan | None = None
+    rng_camera = np.random.default_rng(np.random.SeedSequence([s.seed, CAMERA_NOISE_STREAM]))
+    if s.appearance == "real":
+        plan = plan_appearance(np.random.default_rng(np.random.SeedSequence([s.seed, APPEARANCE_STREAM])),
+                               s.frames, s.refs, image_motion(gt, center, K), AppearanceRanges())
 
     write_K(out / "cam_K.txt", K)
     copy_model(mesh_path, out / "model")
@@ -253,6 +273,7 @@ def synthesize(settings: SynthSettings) -> Path:
                   "distractors": [{"mesh": str(p), "obj2world": T.round(9).tolist()} for p, T in zip(chosen, d_poses)],
                   "cam2world_first": traj.cam2world[0].round(9).tolist()},
         "refs": {"count": s.refs, "spread_deg": s.ref_spread, "occluders_hidden": True},
+        "appearance": plan.to_dict() if plan is not None else {"mode": "clean"},
         "masks": "visible object pixels (occluded parts removed)",
         "frames": s.frames,
     }
@@ -275,33 +296,49 @@ def synthesize(settings: SynthSettings) -> Path:
 
         timing = {"render": 0.0, "noise": 0.0, "write": 0.0}
 
-        def shoot(cam2world, obj2world, k_light, show_occluder):
+        timing["camera"] = 0.0
+        moving_ids = [ID_OBJECT] + ([ID_OCCLUDER] if occluder is not None else [])
+
+        def shoot(cam2world, obj2world, k_light, show_occluder, fa=None):
             t0 = time.perf_counter()
             rs.set_camera(cam2world)
             rs.set_world_pose("object", obj2world)
             if occluder is not None:
                 rs.set_world_pose("occluder", obj2world)
                 rs.set_visible("occluder", show_occluder)
-            rs.set_lighting(float(light[k_light, 0]), float(light[k_light, 1]))
+            if fa is None:
+                rs.set_lighting(float(light[k_light, 0]), float(light[k_light, 1]))
+            else:  # the drawn light drifts smoothly; the clean mode's per-view jitter would flicker
+                rs.set_light_rig(light_rig(fa.light))
+                rs.set_lighting(0.0, 1.0)
             p = render_passes(rs)
             t1 = time.perf_counter()
             mask = p.mask(ID_OBJECT)
             depth = p.depth if s.noise == "none" else apply_kinect_noise(p.depth, K, rng_noise, noise)
+            t2 = time.perf_counter()
+            rgb = p.rgb
+            if fa is not None:
+                # A moving camera (static motion) moves everything; otherwise what moves with the object.
+                moving = None if s.motion == "static" else np.isin(p.instances, moving_ids)
+                rgb = apply_camera(rgb, fa, rng_camera, moving, plan.ranges.min_blur_px)
             timing["render"] += t1 - t0
-            timing["noise"] += time.perf_counter() - t1
-            return p.rgb, depth, mask
+            timing["noise"] += t2 - t1
+            timing["camera"] += time.perf_counter() - t2
+            return rgb, depth, mask
 
         # References first (they are short, and the test frames then stream out).
         for i, T in enumerate(refs_T):
             cam2world = traj.obj2world[0] @ np.linalg.inv(T)
-            rgb, depth, mask = shoot(cam2world, traj.obj2world[0], s.frames + i, False)
+            rgb, depth, mask = shoot(cam2world, traj.obj2world[0], s.frames + i, False,
+                                     plan.refs[i] if plan is not None else None)
             write_frame(out / "refs", f"{i:06d}", Frame(rgb, depth, K, mask, T), pose_dir="poses")
         if s.refs:
             write_K(out / "refs" / "cam_K.txt", K)
 
         t_start = time.perf_counter()
         for k in range(s.frames):
-            rgb, depth, mask = shoot(traj.cam2world[k], traj.obj2world[k], k, True)
+            rgb, depth, mask = shoot(traj.cam2world[k], traj.obj2world[k], k, True,
+                                     plan.frames[k] if plan is not None else None)
             t_w = time.perf_counter()
             write_frame(out, f"{k:06d}", Frame(rgb, depth, K, mask, gt[k]))
             timing["write"] += time.perf_counter() - t_w
@@ -314,6 +351,7 @@ def synthesize(settings: SynthSettings) -> Path:
         print(f"synth: wrote {s.frames} frames + {s.refs} refs to {out} "
               f"({s.frames / elapsed:.2f} fps, {s.engine} {s.width}x{s.height}, {len(d_meshes)} distractors; "
               f"per view: render {1000 * timing['render'] / n:.0f} ms, noise {1000 * timing['noise'] / n:.0f} ms, "
+              f"camera {1000 * timing['camera'] / n:.0f} ms, "
               f"write {1000 * timing['write'] / s.frames:.0f} ms)")
     return out
 
