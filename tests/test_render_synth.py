@@ -106,6 +106,8 @@ def test_byte_identical_for_same_seed(noisy_pair):
     ha, hb = _hashes(a), _hashes(b)
     assert len(ha) > 20
     assert ha == hb
+    # ... with the default real-camera appearance (seeded light, camera and RGB noise draws).
+    assert json.loads((a / "meta.json").read_text())["appearance"]["mode"] == "real"
 
 
 def test_different_seed_differs(noisy_pair, tmp_path):
