@@ -233,3 +233,39 @@ def test_clean_reproduces_the_output_before_the_appearance_model(real_and_clean)
         print(name, hashlib.sha256(x.astype(np.uint8).tobytes()).hexdigest()[:16])
         np.testing.assert_allclose(x.mean(0), mean, atol=0.01)
         np.testing.assert_allclose(x.std(0), std, atol=0.01)
+
+
+def test_light_rig_directions_are_world_directions():
+    # Workbench's studio lights live in a y-up frame; the rig takes world directions (z up). A
+    # table top (normal +z) and a wall (normal -y), each lit from along its normal, from the side
+    # and from behind, with the key light only.
+    pytest.importorskip("bpy")
+    from uapose.core.se3 import make_transform, so3_exp
+    from uapose.render.assets import default_intrinsics
+    from uapose.render.motion import look_at_camera
+    from uapose.render.passes import render_passes
+    from uapose.render.props import table
+    from uapose.render.scene import LightRig, RenderScene
+
+    K = default_intrinsics(64, 48)
+    with RenderScene(K, 64, 48, name="uapose_test_rig") as rs:
+        rs.add(table(seed=0), "plane", 2)
+        for pose, eye, normal, side in ((np.eye(4), (0.0, -0.3, 0.5), (0, 0, 1), (1, 0, 0)),
+                                        (make_transform(so3_exp(np.array([np.pi / 2, 0, 0])), np.zeros(3)),
+                                         (0.1, -0.6, 0.1), (0, -1, 0), (0, 0, 1))):
+            rs.set_world_pose("plane", pose)
+            rs.set_camera(look_at_camera(np.array(eye), [0.0, 0.0, 0.0]))
+            level = {}
+            for name, d in (("along", normal), ("side", side), ("behind", tuple(-np.array(normal)))):
+                rs.set_light_rig(LightRig(directions=(d,), colors=((0.6, 0.6, 0.6),)))
+                rs.set_lighting(0.0, 1.0)
+                p = render_passes(rs)
+                m = p.mask(2)
+                assert m.mean() > 0.5
+                level[name] = p.rgb[m].mean()
+            assert level["along"] > level["side"] + 20 > level["behind"] + 20, level
+        rs.set_light_rig(None)
+        assert rs.scene.display.shading.studio_light == "Default"
+    import bpy
+
+    assert not [s.name for s in bpy.context.preferences.studio_lights if "uapose_test_rig" in s.name]
