@@ -206,6 +206,13 @@ class ViewFolder:
     def __len__(self) -> int:
         return len(self.names)
 
+    def image_path(self, i: int) -> Path:
+        """The RGB file of frame ``i``."""
+        path = _find(self.root / "rgb", self.names[i])
+        if path is None:
+            raise SequenceError(f"{self.root / 'rgb'}: no image for frame {self.names[i]}")
+        return path
+
     def has_pose(self, i: int) -> bool:
         return (self.pose_dir / f"{self.names[i]}.txt").is_file()
 

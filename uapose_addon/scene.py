@@ -32,7 +32,8 @@ import numpy as np
 
 from ..core.mesh import ObjectMesh, load_mesh
 from ..core.run_folder import read_frames_csv, read_summary
-from ..core.sequence import Sequence, SequenceError, read_pose
+from ..core.datasets import open_sequence
+from ..core.sequence import SequenceError, read_pose
 from ..render.camera import BLENDER_FROM_OPENCV, place_object, set_camera_intrinsics, set_camera_to_world
 
 COLLECTION = "UA-Pose"
@@ -231,8 +232,10 @@ class ResultsScene:
 
     def __init__(self, scene, sequence_dir: str | Path, run_dir: str | Path | None) -> None:
         self.scene = scene
-        self.seq = Sequence(sequence_dir)
         self.run_dir = Path(run_dir) if run_dir else None
+        # A dataset scene shows several objects: follow the one the run followed (RUN/summary.json).
+        obj = read_summary(self.run_dir).get("object") if self.run_dir else None
+        self.seq = open_sequence(sequence_dir, object=obj)
         self.camera = None
         self.estimate = None
         self.ground_truth = None
@@ -271,11 +274,7 @@ class ResultsScene:
         return int(w), int(h)
 
     def _rgb_path(self, i: int) -> Path:
-        for ext in (".png", ".jpg", ".jpeg"):
-            p = self.seq.root / "rgb" / f"{self.seq.names[i]}{ext}"
-            if p.is_file():
-                return p
-        raise SequenceError(f"{self.seq.root / 'rgb'}: no image for frame {self.seq.names[i]}")
+        return self.seq.image_path(i)
 
     def _setup_camera(self) -> None:
         W, H = self._image_size()

@@ -5,7 +5,7 @@ project reads frames through (``run``, ``eval``, ``scene``, the bench, the add-o
 same interface as :class:`~uapose.core.sequence.Sequence` (the SPEC section 8 folder):
 
 - ``root`` (Path), ``names`` (frame stems), ``len(seq)``, ``seq[i]`` -> :class:`~uapose.core.sequence.Frame`
-  (each frame carries its own ``K``), ``has_mask(i)``, ``has_pose(i)``, ``gt_poses()``;
+  (each frame carries its own ``K``), ``has_mask(i)``, ``has_pose(i)``, ``gt_poses()``, ``image_path(i)``;
 - ``K`` (the first frame's intrinsics), ``refs`` (posed references or None), ``model_path`` (ground-truth
   mesh or None), ``meta`` (dict), ``format`` (the format's name), ``object`` (the object's name or None).
 

@@ -138,6 +138,10 @@ class YcbvSequence:
         except FileNotFoundError:
             return None
 
+    def image_path(self, i: int) -> Path:
+        """The colour file of frame ``i``."""
+        return self._path(self.names[i], "color.png")
+
     def has_mask(self, i: int) -> bool:
         return self._path(self.names[i], "label.png").is_file()
 
@@ -210,8 +214,8 @@ def scan_to_ycbv(name: str) -> np.ndarray:
 def ycbv_model(name: str, out: str | Path | None = None) -> Path:
     """The shared YCB scan of ``name`` moved into the YCB-Video object frame, as a coloured PLY.
 
-    Written to ``out`` (default: the user cache, ``$XDG_CACHE_HOME/uapose/ycbv_models/NAME.ply``) once
-    and reused. Raises FileNotFoundError when the scan or its transform is absent.
+    Written to ``out``, or to the user cache (``$XDG_CACHE_HOME/uapose/ycbv_models/NAME.ply``), where it is
+    written once and reused. Raises FileNotFoundError when the scan or its transform is absent.
     """
     import os
 
@@ -223,9 +227,10 @@ def ycbv_model(name: str, out: str | Path | None = None) -> Path:
     if out is None:
         cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "uapose" / "ycbv_models"
         out = cache / f"{name}.ply"
+        if out.is_file() and out.stat().st_mtime >= scan.stat().st_mtime:
+            return out  # written before from the same scan
     out = Path(out)
-    if out.is_file() and out.stat().st_mtime >= scan.stat().st_mtime:
-        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
     mesh = load_mesh(scan)
     mesh.vertices = (mesh.vertices.astype(np.float64) @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
     tmp = out.with_suffix(".tmp.ply")
