@@ -85,10 +85,13 @@ def test_a_view_of_only_unseen_surface_is_flagged_ambiguous(box_scene):
     facing = np.einsum("ij,ij->i", normals, cam - v) > 0
     unseen = ObjectMesh(mesh.vertices, mesh.faces, mesh.colors, facing.astype(np.float32))
     assert 0.2 < facing.mean() < 0.8
-    r = PoseEstimator(unseen).register(frame)
+    est = PoseEstimator(unseen, PoseSettings(flip_check_every=1))
+    r = est.register(frame)
     assert r.ambiguous
-    seen = PoseEstimator(mesh).track(frame, T)
-    assert not seen.ambiguous  # the same frame with the texture known decides
+    assert est.track(frame, r.pose).ambiguous  # checked again on the next frame: still undecided
+    seen = PoseEstimator(mesh, PoseSettings(flip_check_every=1))
+    assert not seen.register(frame).ambiguous  # the same frame with the texture known decides
+    assert not seen.track(frame, T).ambiguous
 
 
 @pytest.mark.slow

@@ -58,8 +58,10 @@ class PoseResult:
     relocalized: bool = False
     """True when tracking had lost confidence and this pose comes from a fresh registration."""
     ambiguous: bool = False
-    """True when a 180-degree flip of the pose fits the geometry as well and appearance cannot
-    tell them apart (``core/pose/flips.py``): the frame cannot decide between the two."""
+    """True when the frame cannot decide between the pose and a 180-degree flip of it
+    (``core/pose/flips.py``): a flip fits the geometry as well and appearance cannot tell them apart,
+    or, with a partial model, the pose's seen texture does not explain the frame's colours. Tracked
+    frames inherit the last flip check's verdict."""
     flipped: bool = False
     """True when the flip test replaced the pose by one of its flips."""
 
@@ -108,6 +110,7 @@ class PoseEstimator:
         self._history: list[np.ndarray] = []
         self._flip_test = FlipTest(self._rasterizer, size=128, margin=s.crop_margin, depth_tol=s.score_depth_tol)
         self._since_flip_check = 0
+        self._ambiguous = False
         self._low_run = 0
         self._next_try = self.settings.relocalize_after
         self.set_model(model)
@@ -120,6 +123,7 @@ class PoseEstimator:
             raise ValueError("model: has no faces")
         self.model = model
         self._flips = principal_flips(model)
+        self._partial = bool(np.any(model.uncertainty >= 0.5))
 
     # ------------------------------------------------------------------ helpers
 
@@ -152,8 +156,9 @@ class PoseEstimator:
                     undecided = True
         if best is not None:
             pose, d, i, undecided = F[best].copy(), df, best, False
-        if unchecked and not undecided:
-            # Only the pose's own seen texture can speak for it: does it explain the colours?
+        if (unchecked or self._partial) and not undecided:
+            # A twin may hide in surface the model has never seen (its shape there is a guess): only
+            # the pose's own seen texture can speak for it. Does it explain the frame's colours?
             explained = self._flip_test.explained(self.model, obs, pose[None])[0][0]
             undecided = not explained >= s.flip_explained
         return pose, d, i, undecided, best is not None
@@ -235,6 +240,7 @@ class PoseEstimator:
             pose, d, i, ambiguous, flipped = self._check_flips(obs, pose, d, i, self.refiner, s.iters_register,
                                                                sel.low_confidence)
         self._since_flip_check = 0
+        self._ambiguous = ambiguous
         t5 = time.perf_counter()
         return PoseResult(
             pose=pose, score=float(d.score[i]), seen_iou=float(d.seen_iou[i]),
@@ -268,7 +274,8 @@ class PoseEstimator:
         t3 = time.perf_counter()
         sel = select_pose(d.score, d.seen_iou, d.uncertainty_rate, s.t_u, s.t_s)
         t4 = time.perf_counter()
-        pose, i, ambiguous, flipped = P[0].copy(), 0, False, False
+        pose, i, flipped = P[0].copy(), 0, False
+        ambiguous = self._ambiguous  # a tracked pose inherits the last flip check's verdict
         self._since_flip_check += 1
         due = s.flip_check_every > 0 and (self._since_flip_check >= s.flip_check_every
                                           or not d.seen_iou[0] >= s.t_s)
@@ -276,6 +283,7 @@ class PoseEstimator:
             pose, d, i, ambiguous, flipped = self._check_flips(obs, pose, d, 0, self.track_refiner, s.iters_track,
                                                                sel.low_confidence)
             self._since_flip_check = 0
+            self._ambiguous = ambiguous
             if flipped:
                 sel = select_pose(d.score[i:i + 1], d.seen_iou[i:i + 1], d.uncertainty_rate[i:i + 1], s.t_u, s.t_s)
         t5 = time.perf_counter()

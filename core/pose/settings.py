@@ -76,7 +76,7 @@ class PoseSettings:
     flip_min_pixels: int = field(default=30, metadata={
         "help": "fewest disagreement pixels (128 px crop) for the appearance to decide; fewer with a rival = ambiguous"})
     flip_explained: float = field(default=0.1, metadata={
-        "help": "when a rival flip shows mostly unseen surface, the pose counts as decided only if its seen texture explains the frame's colours this much better than a flat colour (1 - error ratio); else ambiguous"})
+        "help": "with a partial model (or a rival flip showing mostly unseen surface) a pose counts as decided only if its seen texture explains the frame's colours this much better than a flat colour (1 - error ratio); else ambiguous"})
     flip_check_every: int = field(default=10, metadata={
         "help": "when tracking, re-check the flips every N frames and whenever seen IoU falls below T_s (0 = never)"})
 
