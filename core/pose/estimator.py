@@ -157,10 +157,13 @@ class PoseEstimator:
         if best is not None:
             pose, d, i, undecided = F[best].copy(), df, best, False
         if (unchecked or self._partial) and not undecided:
-            # A twin may hide in surface the model has never seen (its shape there is a guess): only
-            # the pose's own seen texture can speak for it. Does it explain the frame's colours?
-            explained = self._flip_test.explained(self.model, obs, pose[None])[0][0]
-            undecided = not explained >= s.flip_explained
+            # A twin may hide in surface the model has never seen (its shape there is a guess): only the
+            # pose's own seen texture can speak for it, against one flat colour on the same pixels.
+            ratio, t = (x[0] for x in self._flip_test.explained(self.model, obs, pose[None]))
+            if unchecked:  # a rival nobody can check: the pose needs its texture's support
+                undecided = not (ratio >= s.flip_support and t >= 2.0)
+            else:  # a partial model: the pose is in doubt when its texture contradicts the frame
+                undecided = bool(ratio < -s.flip_support and t < -2.0)
         return pose, d, i, undecided, best is not None
 
     def _details(self, obs, poses: np.ndarray) -> ScoreDetails:

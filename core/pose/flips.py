@@ -139,23 +139,33 @@ class FlipTest:
         return self.last_geometry.copy()
 
     def explained(self, model: ObjectMesh, obs, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """How well each pose's seen texture explains the frame's colours, against a flat colour.
+        """How well each pose's seen texture explains the frame's colours, against one flat colour.
 
-        Returns ((N,) 1 - err_texture / err_flat, (N,) seen inlier counts): err_texture is the mean
-        truncated a*b* error of the render on its seen depth inliers, err_flat the same error of one
-        flat colour (the render's mean there). 0 or less: the texture explains nothing (or shows the
-        wrong side); NaN without inliers.
+        Per pose, on its seen depth inliers: the truncated a*b* error of the render (err_texture) and of
+        one flat colour, the render's mean there (err_flat). Returns ((N,) ratio 1 - err_texture /
+        err_flat, (N,) t statistic of err_flat - err_texture over 16 x 16 pixel blocks of the crop).
+        Neighbouring pixels are not independent (blur, texture), blocks nearly are, so t > 2 says the
+        texture explains the colours, t < -2 that it contradicts them (the wrong side). NaN without
+        enough inliers.
         """
         P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
         inliers, abs_, ab_obs = self._prepare(model, obs, P)
-        out = np.full(len(P), np.nan)
+        ratio, tstat = np.full(len(P), np.nan), np.full(len(P), np.nan)
+        block = np.arange(self.size) // 16
+        cell = block[:, None] * (block[-1] + 1) + block[None, :]
         for k, (m, a) in enumerate(zip(inliers, abs_)):
             if m.sum() < 10:
                 continue
-            tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), AB_CAP).mean()
-            flat = np.minimum(np.linalg.norm(ab_obs[m] - a[m].mean(0), axis=1), AB_CAP).mean()
-            out[k] = 1.0 - tex / max(flat, 1e-6)
-        return out, np.array([int(m.sum()) for m in inliers])
+            tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), AB_CAP)
+            flat = np.minimum(np.linalg.norm(ab_obs[m] - a[m].mean(0), axis=1), AB_CAP)
+            ratio[k] = 1.0 - tex.mean() / max(flat.mean(), 1e-6)
+            ids = cell[m]
+            counts = np.bincount(ids)
+            keep = counts >= 10
+            gain = np.bincount(ids, flat - tex)[keep] / counts[keep]
+            if len(gain) >= 3:
+                tstat[k] = gain.mean() / max(gain.std(ddof=1) / np.sqrt(len(gain)), 1e-6)
+        return ratio, tstat
 
     def compare(self, model: ObjectMesh, obs, pose_a: np.ndarray, poses_b: np.ndarray) -> list[FlipVerdict]:
         """Compare ``pose_a`` (4, 4) with each of ``poses_b`` (M, 4, 4) on frame ``obs`` (Frame/Observation)."""

@@ -75,8 +75,8 @@ class PoseSettings:
         "help": "a rival wins (or loses) when its mean a*b* error on the disagreement pixels is lower (higher) by this"})
     flip_min_pixels: int = field(default=30, metadata={
         "help": "fewest disagreement pixels (128 px crop) for the appearance to decide; fewer with a rival = ambiguous"})
-    flip_explained: float = field(default=0.1, metadata={
-        "help": "with a partial model (or a rival flip showing mostly unseen surface) a pose counts as decided only if its seen texture explains the frame's colours this much better than a flat colour (1 - error ratio); else ambiguous"})
+    flip_support: float = field(default=0.1, metadata={
+        "help": "ambiguity test (1 - texture error / flat-colour error on the seen pixels): a pose with a rival flip that shows mostly unseen surface needs at least this (and block t >= 2); a pose of a partial model below minus this (and t <= -2) is contradicted by its texture"})
     flip_check_every: int = field(default=10, metadata={
         "help": "when tracking, re-check the flips every N frames and whenever seen IoU falls below T_s (0 = never)"})
 
