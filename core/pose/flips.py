@@ -35,6 +35,19 @@ AB_CAP = 60.0
 """a*b* distances are truncated here (a wrong colour counts as wrong, however wrong)."""
 
 
+AFFINE_DISAGREE = 20.0
+"""RGB distance (0-255) above which two colour-mapped renders disagree at a pixel."""
+AFFINE_CAP = 80.0
+
+
+def affine_colour(render: np.ndarray, frame: np.ndarray, inliers: np.ndarray) -> np.ndarray:
+    """(H, W, 3) ``render`` (H, W, 3) through the affine colour map (3x3 + offset) that best maps it to
+    ``frame`` (H, W, 3) on the ``inliers`` (H, W) pixels, by least squares."""
+    X = np.concatenate([render[inliers], np.ones((int(inliers.sum()), 1), np.float32)], axis=1)
+    W, *_ = np.linalg.lstsq(X.astype(np.float64), frame[inliers].astype(np.float64), rcond=None)
+    return (render.reshape(-1, 3) @ W[:3] + W[3]).reshape(render.shape).astype(np.float32)
+
+
 def principal_flips(mesh: ObjectMesh) -> np.ndarray:
     """(3, 4, 4) object-frame rotations by 180 degrees about the principal axes through the centre.
 
@@ -51,6 +64,19 @@ def principal_flips(mesh: ObjectMesh) -> np.ndarray:
     return out
 
 
+def _chroma(rgb: np.ndarray, blur: float) -> np.ndarray:
+    """(..., H, W, 2) shading-free chromaticity x 100 of float RGB in [0, 255]: r and g of linear RGB over
+    its sum (blurred by ``blur`` pixels first). A shadowed face keeps its chromaticity (a*b* shrinks with
+    lightness); the small offset keeps near-black pixels from amplifying noise."""
+    import cv2
+
+    x = (np.clip(rgb.astype(np.float32) / 255.0, 0.0, 1.0)) ** 2.2
+    if blur > 0:
+        x = cv2.GaussianBlur(x, (0, 0), blur)
+    total = x.sum(axis=-1, keepdims=True) + 0.03
+    return 100.0 * (x[..., :2] + 0.01) / total
+
+
 def _lab_ab(rgb: np.ndarray, blur: float) -> np.ndarray:
     """(..., H, W, 2) CIELAB a*b* of float RGB in [0, 255] (blurred by ``blur`` pixels first)."""
     import cv2
@@ -63,20 +89,40 @@ def _lab_ab(rgb: np.ndarray, blur: float) -> np.ndarray:
 
 @dataclass
 class FlipVerdict:
-    """The outcome of comparing a pose with one flip of it."""
+    """The outcome of comparing a pose with one flip of it: two votes, chroma and fitted colour."""
 
     n_disagree: int
-    """Pixels where the two renders' colours differ (seen surface, depth inliers of both)."""
+    """Pixels where the two renders' chroma differs (seen surface, depth inliers of both)."""
     err_a: float
-    """Mean truncated a*b* distance of pose A's render to the frame on those pixels."""
+    """Mean truncated a*b* distance of pose A's white-balanced render to the frame on those pixels."""
     err_b: float
     """The same for the flip B."""
+    n_affine: int = 0
+    """Pixels where the two renders differ after each one's fitted colour transform."""
+    aff_a: float = float("nan")
+    """Mean truncated RGB distance of A's render, through its fitted affine colour map, on those pixels."""
+    aff_b: float = float("nan")
+    """The same for B."""
+
+    def _chroma(self, min_pixels: int, margin: float) -> int:
+        if self.n_disagree < min_pixels:
+            return 0
+        return 1 if self.err_a < self.err_b - margin else -1 if self.err_b < self.err_a - margin else 0
+
+    def _affine(self, min_pixels: int, margin: float) -> int:
+        if self.n_affine < min_pixels:
+            return 0
+        return 1 if self.aff_a < self.aff_b - margin else -1 if self.aff_b < self.aff_a - margin else 0
 
     def prefers_b(self, min_pixels: int, margin: float) -> bool:
-        return self.n_disagree >= min_pixels and self.err_b < self.err_a - margin
+        """One vote for B and none for A."""
+        votes = (self._chroma(min_pixels, margin), self._affine(min_pixels, margin))
+        return -1 in votes and 1 not in votes
 
     def prefers_a(self, min_pixels: int, margin: float) -> bool:
-        return self.n_disagree >= min_pixels and self.err_a < self.err_b - margin
+        """At least one vote for A (a split vote keeps the pose: a flip must win outright)."""
+        votes = (self._chroma(min_pixels, margin), self._affine(min_pixels, margin))
+        return 1 in votes
 
 
 class FlipTest:
@@ -92,13 +138,15 @@ class FlipTest:
     """
 
     def __init__(self, rasterizer, size: int = 128, margin: float = 1.2, depth_tol: float = 0.01,
-                 blur: float = 1.5, disagree: float = 15.0) -> None:
+                 blur: float = 1.5, disagree: float = 15.0, space: str = "ab", cap: float = AB_CAP) -> None:
         self.rasterizer = rasterizer
         self.size = int(size)
         self.margin = float(margin)
         self.depth_tol = float(depth_tol)
         self.blur = float(blur)
         self.disagree = float(disagree)
+        self.cap = float(cap)
+        self._colour = {"ab": _lab_ab, "chroma": _chroma}[space]
         self._models = ModelCache()
 
     def _prepare(self, model: ObjectMesh, obs, P: np.ndarray):
@@ -114,7 +162,9 @@ class FlipTest:
         rgb = cv2.warpAffine(obs.rgb, A, (s, s), flags=cv2.INTER_LINEAR)
         depth = cv2.warpAffine(np.nan_to_num(obs.depth.astype(np.float32)), A, (s, s), flags=cv2.INTER_NEAREST)
         mask = cv2.warpAffine(obs.mask.astype(np.uint8), A, (s, s), flags=cv2.INTER_NEAREST) > 0
-        ab_obs = _lab_ab(rgb, self.blur)
+        ab_obs = self._colour(rgb, self.blur)
+        blur = (lambda x: cv2.GaussianBlur(x, (0, 0), self.blur)) if self.blur > 0 else (lambda x: x)
+        self.last_rgb = (blur(rgb.astype(np.float32)), [blur(r.rgb[k].astype(np.float32)) for k in range(n)])
         erode = np.ones((3, 3), np.uint8)
         inliers, abs_ = [], []
         self.last_geometry = np.zeros(n)
@@ -130,7 +180,7 @@ class FlipTest:
                 gain = (np.median(rgb[inl].astype(np.float32), 0) + 1.0) / (np.median(rend[inl], 0) + 1.0)
                 rend = rend * np.clip(gain, 0.25, 4.0)
             inliers.append(inl)
-            abs_.append(_lab_ab(rend, self.blur))
+            abs_.append(self._colour(rend, self.blur))
         return inliers, abs_, ab_obs
 
     def geometry(self, model: ObjectMesh, obs, poses: np.ndarray) -> np.ndarray:
@@ -156,8 +206,8 @@ class FlipTest:
         for k, (m, a) in enumerate(zip(inliers, abs_)):
             if m.sum() < 10:
                 continue
-            tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), AB_CAP)
-            flat = np.minimum(np.linalg.norm(ab_obs[m] - a[m].mean(0), axis=1), AB_CAP)
+            tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), self.cap)
+            flat = np.minimum(np.linalg.norm(ab_obs[m] - a[m].mean(0), axis=1), self.cap)
             ratio[k] = 1.0 - tex.mean() / max(flat.mean(), 1e-6)
             ids = cell[m]
             counts = np.bincount(ids)
@@ -171,16 +221,26 @@ class FlipTest:
         """Compare ``pose_a`` (4, 4) with each of ``poses_b`` (M, 4, 4) on frame ``obs`` (Frame/Observation)."""
         P = np.concatenate([pose_a[None], np.asarray(poses_b, np.float64).reshape(-1, 4, 4)])
         inliers, abs_, ab_obs = self._prepare(model, obs, P)
+        obs_rgb, rend = self.last_rgb
         n = len(P)
         out = []
         for k in range(1, n):
             both = inliers[0] & inliers[k]
             dis = both & (np.linalg.norm(abs_[0] - abs_[k], axis=2) > self.disagree)
             nd = int(dis.sum())
-            if nd == 0:
-                out.append(FlipVerdict(0, float("nan"), float("nan")))
-                continue
-            ea = np.minimum(np.linalg.norm(ab_obs[dis] - abs_[0][dis], axis=1), AB_CAP).mean()
-            eb = np.minimum(np.linalg.norm(ab_obs[dis] - abs_[k][dis], axis=1), AB_CAP).mean()
-            out.append(FlipVerdict(nd, float(ea), float(eb)))
+            ea = eb = float("nan")
+            if nd:
+                ea = float(np.minimum(np.linalg.norm(ab_obs[dis] - abs_[0][dis], axis=1), self.cap).mean())
+                eb = float(np.minimum(np.linalg.norm(ab_obs[dis] - abs_[k][dis], axis=1), self.cap).mean())
+            # Second vote: each render through its own least-squares affine colour map (mixed light
+            # colours, desaturation, exposure), compared in RGB where the two mapped renders differ.
+            na, fa, fb = 0, float("nan"), float("nan")
+            if both.sum() >= 30:
+                ma, mb = affine_colour(rend[0], obs_rgb, inliers[0]), affine_colour(rend[k], obs_rgb, inliers[k])
+                dis2 = both & (np.linalg.norm(ma - mb, axis=2) > AFFINE_DISAGREE)
+                na = int(dis2.sum())
+                if na:
+                    fa = float(np.minimum(np.linalg.norm(obs_rgb[dis2] - ma[dis2], axis=1), AFFINE_CAP).mean())
+                    fb = float(np.minimum(np.linalg.norm(obs_rgb[dis2] - mb[dis2], axis=1), AFFINE_CAP).mean())
+            out.append(FlipVerdict(nd, ea, eb, na, fa, fb))
         return out
