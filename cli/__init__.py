@@ -50,13 +50,32 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand. The error policy of every subcommand lives here:
+
+    - a user error (``core.errors.user_errors()``: a bad file, folder, argument or unit) prints one line
+      ``uapose CMD: <file>: <problem>`` on stderr and returns 2 (argparse's own errors also exit 2);
+    - Ctrl-C prints ``interrupted`` on stderr and returns 130 (``run`` first saves its RUN as interrupted);
+    - anything else is a bug: its traceback is kept.
+    """
     parser, modules = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
+    from ..core.errors import user_errors
+
     try:
         return int(modules[args.command].run(args) or 0)
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(f"uapose {args.command}: interrupted", file=sys.stderr)
         return 130
+    except user_errors() as e:
+        print(f"uapose {args.command}: {user_message(e)}", file=sys.stderr)
+        return 2
+
+
+def user_message(e: BaseException) -> str:
+    """One line for a user error; an OSError names its file (``[Errno 13] Permission denied: 'x'`` -> ``x: permission denied``)."""
+    if isinstance(e, OSError) and e.filename is not None and e.strerror:
+        return f"{e.filename}: {e.strerror.lower()}"
+    return " ".join(str(e).split()) or type(e).__name__

@@ -93,7 +93,14 @@ def read_pose(path: str | Path) -> np.ndarray:
 
 
 def write_pose(path: str | Path, T: np.ndarray) -> None:
-    np.savetxt(path, np.asarray(T, dtype=np.float64), fmt="%.10g")
+    """Write a 4x4 pose as text, atomically (a temporary file renamed over ``path``)."""
+    import io
+
+    from .io_utils import atomic_write_text
+
+    buf = io.StringIO()
+    np.savetxt(buf, np.asarray(T, dtype=np.float64), fmt="%.10g")
+    atomic_write_text(path, buf.getvalue())
 
 
 def _imread(path: Path, flags: int) -> np.ndarray:
@@ -198,6 +205,10 @@ class ViewFolder:
             raise SequenceError(f"{self.root / 'depth'}: missing (the depth frames)")
         for name in self.names:
             if _find(self.root / "depth", name) is None:
+                other = sorted((self.root / "depth").glob(f"{name}.*"))
+                if other:
+                    raise SequenceError(f"{other[0]}: unsupported depth format {other[0].suffix!r} (depth must be a "
+                                        "uint16 PNG in millimetres, SPEC section 8)")
                 raise SequenceError(f"{self.root / 'depth' / (name + '.png')}: missing (rgb/{name} has no depth)")
         self.pose_dir = self.root / pose_dir
         self.mask_dir = self.root / "masks"
@@ -213,6 +224,10 @@ class ViewFolder:
         return self.mask_dir.is_dir() and _find(self.mask_dir, self.names[i]) is not None
 
     def __getitem__(self, i: int) -> Frame:
+        return self.frame(i)
+
+    def frame(self, i: int, with_pose: bool = True) -> Frame:
+        """Frame ``i``; ``with_pose=False`` leaves the pose file unread (``run`` never needs ground truth)."""
         if not -len(self) <= i < len(self):
             raise IndexError(f"{self.root}: frame {i} out of range (0..{len(self) - 1})")
         name = self.names[i]
@@ -232,7 +247,7 @@ class ViewFolder:
             mask = read_mask(mask_path)  # type: ignore[arg-type]
             if mask.shape != depth.shape:
                 raise SequenceError(f"{mask_path}: mask size {mask.shape[::-1]} does not match its image {depth.shape[::-1]}")
-        pose = read_pose(self.pose_dir / f"{name}.txt") if self.has_pose(i) else None
+        pose = read_pose(self.pose_dir / f"{name}.txt") if with_pose and self.has_pose(i) else None
         return Frame(rgb=rgb, depth=depth, K=self.K.copy(), mask=mask, pose=pose, name=name)
 
     def __iter__(self) -> Iterator[Frame]:

@@ -189,12 +189,14 @@ def _tiny_sequence(root, degs, with_refs=True):
 
 
 class ScriptedEstimator:
-    """Returns the ground-truth pose and a scripted seen IoU per frame (by frame name)."""
+    """Returns the scripted pose (the sequence's true rotation; the runner never reads ground truth) and a
+    scripted seen IoU per frame (by frame name)."""
 
     instances: list = []
 
-    def __init__(self, mesh, pose_settings, ious):
+    def __init__(self, mesh, pose_settings, ious, degs=None):
         self.mesh, self.pose_settings, self.ious = mesh, pose_settings, ious
+        self.degs = degs if degs is not None else DEGS
         self.calls: list = []
         self.models = [mesh]
         ScriptedEstimator.instances.append(self)
@@ -202,7 +204,8 @@ class ScriptedEstimator:
     def _result(self, frame):
         from types import SimpleNamespace
 
-        return SimpleNamespace(pose=frame.pose.copy(), score=1.0, seen_iou=self.ious[int(frame.name)],
+        assert frame.pose is None  # ground truth is for eval only
+        return SimpleNamespace(pose=pose_y(self.degs[int(frame.name)]), score=1.0, seen_iou=self.ious[int(frame.name)],
                                uncertainty_rate=0.1, low_confidence=False, status="ok")
 
     def register(self, frame):
@@ -238,7 +241,7 @@ def _runner(tmp_path, degs, ious, settings, builder=None, name="run", **kw):
     builder = builder or RecordingBuilder()
     runner = OnlineRunner(seq, tmp_path / name, settings,
                           pose_settings=__import__("uapose.core.pose.settings", fromlist=["PoseSettings"]).PoseSettings(),
-                          builder=builder, estimator_factory=lambda m, ps: ScriptedEstimator(m, ps, ious), **kw)
+                          builder=builder, estimator_factory=lambda m, ps: ScriptedEstimator(m, ps, ious, degs), **kw)
     return runner, builder
 
 
@@ -265,9 +268,9 @@ def test_results_written_frame_by_frame(tmp_path):
     assert (tmp_path / "run" / "summary.json").is_file()  # written at the start already
     assert not (tmp_path / "run" / "model" / "final.ply").exists()
     summary = runner.close()  # a cancel after 3 frames
-    assert summary["status"] == "cancelled" and summary["n_frames"] == 3
+    assert summary["status"] == "interrupted" and summary["n_frames"] == 3 and not summary["complete"]
     assert (tmp_path / "run" / "model" / "final.ply").is_file()
-    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "cancelled"
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "interrupted"
     runner.close()  # twice is fine
     with pytest.raises(RuntimeError):
         runner.step()
@@ -370,4 +373,4 @@ def test_close_cancels_background_rebuild(tmp_path):
     t = time.perf_counter()
     s = runner.close()
     assert time.perf_counter() - t < 2.5  # stopped at its next progress report, not after 5 s
-    assert s["status"] == "cancelled" and s["n_rebuild"] == 0
+    assert s["status"] == "interrupted" and s["n_rebuild"] == 0

@@ -42,15 +42,18 @@ def test_run_with_a_model_writes_the_run_folder(tmp_path):
         assert np.degrees(geodesic_angle(p, t)) < 2.0 and np.linalg.norm(p[:3, 3] - t[:3, 3]) < 0.005, i
     rows = read_frames_csv(run)
     assert [r["frame"] for r in rows] == list(range(len(gt)))
-    assert set(rows[0]) == set(FRAME_COLUMNS)
+    assert set(FRAME_COLUMNS) <= set(rows[0])  # the same frames.csv as every other start (one loop)
     assert rows[0]["seen_iou"] > 0.9 and rows[0]["in_pool"] == 0 and rows[0]["rebuilt"] == 0
+    assert [r["status"] for r in rows] == ["ok", "ok", "ok", "failed:empty_mask", "ok"]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["start"] == "model" and summary["n_rebuild"] == 0 and summary["n_frames"] == len(gt)
-    assert summary["statuses"] == {"ok": len(gt) - 1, "empty_mask": 1}
+    assert summary["status"] == "done" and summary["pool"] == [] and summary["settings"]["online"]["track_only"]
+    assert summary["seq"] == str(seq)  # what `uapose scene` looks the sequence up by
+    assert summary["statuses"] == {"ok": len(gt) - 1, "failed:empty_mask": 1}
     assert (run / "model" / "final.ply").is_file()
 
 
 def test_run_reports_a_bad_sequence_folder(tmp_path, capsys):
     assert main(["run", "--seq", str(tmp_path / "missing"), "--out", str(tmp_path / "run"),
-                 "--model", str(tmp_path / "none.ply")]) == 1
-    assert "missing" in capsys.readouterr().out
+                 "--model", str(tmp_path / "none.ply")]) == 2
+    assert "missing" in capsys.readouterr().err

@@ -28,5 +28,5 @@ def test_first_frame_start_from_the_command_line(tiny_seq, tmp_path):  # noqa: F
 
 
 def test_bad_sequence_is_a_clear_error(tmp_path, capsys):
-    assert main(["run", "--seq", str(tmp_path / "nope"), "--out", str(tmp_path / "run"), "--quiet"]) == 1
-    assert "nope: not a folder" in capsys.readouterr().out
+    assert main(["run", "--seq", str(tmp_path / "nope"), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    assert "nope: not a folder" in capsys.readouterr().err

@@ -3,14 +3,20 @@
 Per frame: estimate the pose (registration on frame 0, tracking after), read its seen IoU and
 uncertainty rate, offer the frame to the memory pool, and when the completion trigger fires
 rebuild the model from the start's fixed views plus a sample of the pool. Every frame's outputs are
-written as soon as it is done (``core.run_folder`` layout)::
+written as soon as it is done (``core.run_folder`` layout, SPEC section 9)::
 
-    RUN/poses/NNNNNN.txt   RUN/frames.csv (one flushed row per frame)
+    RUN/poses/NNNNNN.txt   RUN/frames.csv (one flushed row per frame, with its status)
     RUN/model/initial.ply  RUN/model/rebuild_NNN_frameNNNNNN.ply  RUN/model/final.ply (on close)
-    RUN/summary.json       (written at the start, rewritten on close)
+    RUN/summary.json       (status running at the start; done / interrupted / failed on close)
+    RUN/state.json         (after every frame: what a resumed run continues from)
+
+This is the only per-frame loop of the project: model-based tracking (``uapose run --model MESH``) is
+the start mode ``start="model"`` with ``track_only`` (a fully seen model, no pool, no completion).
 
 :class:`OnlineRunner` is driven one frame at a time (``step()``), so a Blender modal timer or a
-notebook can run it; ``run()`` loops with a progress bar; ``close()`` is safe after a cancel.
+notebook can run it; ``run()`` loops with a progress bar and turns Ctrl-C or an error into a truthful
+summary (the current model is saved); ``close()`` is safe after a cancel. ``existing="resume"``
+continues a RUN after its last complete frame and gives the poses an uninterrupted run gives.
 """
 
 from __future__ import annotations
@@ -27,18 +33,33 @@ from typing import Callable
 
 import numpy as np
 
-from ..mesh import ObjectMesh, load_mesh
-from ..run_folder import FRAME_COLUMNS, FramesCsvWriter
 from ..datasets import open_sequence
-from ..sequence import Frame, SequenceError, write_pose
+from ..errors import UserError
+from ..io_utils import atomic_write_json, json_safe
+from ..mesh import ObjectMesh, load_mesh
+from ..run_folder import (FRAME_COLUMNS, FramesCsvWriter, RunFolderError, claim_run_dir, read_summary,
+                          same_sequence, sequence_fingerprint, truncate_frames_csv)
+from ..sequence import Frame, SequenceError, read_json, read_mask, read_pose, write_mask, write_pose
 from .completion import BackgroundBuild, RebuildCancelled, completion_due
-from .pool import MemoryPool
+from .pool import MemoryPool, PoolEntry
 from .sampling import geodesic_sample, uncertainty_aware_sample
-from .settings import OnlineSettings
+from .settings import OnlineSettings, RunSettings
 
 CSV_COLUMNS = FRAME_COLUMNS + ("name", "pose_ms", "rebuild_ms", "triggered", "pool_size", "model_version",
-                               "low_confidence", "status")
-"""frames.csv: the RUN layout's columns first, then the loop's own (readers ignore extra columns)."""
+                               "low_confidence", "status", "reason")
+"""frames.csv: the RUN layout's columns first, then the loop's own (readers ignore extra columns).
+
+``status``: ``ok``, ``low_confidence`` (the pose failed the uncertainty filters) or ``failed:<reason>``
+(``unreadable``, ``no_mask``, ``empty_mask``, ``full_mask``, ``no_depth``, ``pose_engine``); ``reason`` the detail."""
+
+FULL_MASK_FRACTION = 0.95
+"""A mask covering at least this fraction of the image is a failed segmentation, not an object."""
+
+ESTIMATOR_STATE = ("_history", "_low_run", "_next_try")
+"""Attributes of ``core.pose.PoseEstimator`` that carry over between frames (saved for ``--resume``)."""
+
+READ_ERRORS = (SequenceError, OSError, ValueError)
+"""What reading a damaged frame raises (a corrupt PNG, a missing file, a malformed pose)."""
 
 Builder = Callable[[list, Callable[[float], None] | None], ObjectMesh]
 """``builder(views, progress) -> ObjectMesh``: a model from posed frames; ``progress(fraction)``."""
@@ -72,6 +93,26 @@ class FrameRecord:
     """Pose estimation alone."""
     rebuild_ms: float = 0.0
     """Synchronous rebuild time spent in this step (0 in the background mode)."""
+    reason: str = ""
+    """Why a failed frame failed (empty for a usable frame)."""
+
+    @classmethod
+    def from_row(cls, row: dict, pose: np.ndarray) -> "FrameRecord":
+        """A record back from its frames.csv row (a resumed run's earlier frames)."""
+        def f(k: str) -> float:
+            v = row.get(k, "")
+            return float(v) if isinstance(v, (int, float)) else float("nan")
+
+        def b(k: str) -> bool:
+            v = row.get(k, 0)
+            return bool(int(v)) if isinstance(v, (int, float)) and v == v else False
+
+        return cls(index=int(row["frame"]), name=str(row.get("name", "")), pose=pose, score=f("score"),
+                   seen_iou=f("seen_iou"), uncertainty_rate=f("uncertainty_rate"), low_confidence=b("low_confidence"),
+                   status=str(row.get("status", "ok")), in_pool=b("in_pool"), pool_reason="",
+                   pool_size=int(f("pool_size")) if f("pool_size") == f("pool_size") else 0, triggered=b("triggered"),
+                   rebuilt=b("rebuilt"), model_version=int(f("model_version")) if f("model_version") == f("model_version") else 0,
+                   ms=f("ms"), pose_ms=f("pose_ms"), rebuild_ms=f("rebuild_ms"), reason=str(row.get("reason", "") or ""))
 
     def csv_row(self) -> dict:
         return {
@@ -80,7 +121,7 @@ class FrameRecord:
             "in_pool": int(self.in_pool), "rebuilt": int(self.rebuilt), "ms": f"{self.ms:.2f}",
             "pose_ms": f"{self.pose_ms:.2f}", "rebuild_ms": f"{self.rebuild_ms:.1f}", "triggered": int(self.triggered),
             "pool_size": self.pool_size, "model_version": self.model_version,
-            "low_confidence": int(self.low_confidence), "status": self.status,
+            "low_confidence": int(self.low_confidence), "status": self.status, "reason": self.reason,
         }
 
 
@@ -155,6 +196,79 @@ def _result_fields(result) -> tuple[np.ndarray, float, float, float, bool, str]:
             bool(getattr(result, "low_confidence", False)), str(getattr(result, "status", "ok")))
 
 
+@dataclass
+class StartViews:
+    """The posed views a start builds its initial model from (and that every rebuild keeps)."""
+
+    fixed_views: list
+    """Frames with known poses kept in every build: the references (start "refs"), else empty."""
+    first_view: Frame | None
+    """Frame 0 with the pose that defines the object frame (start "first_frame"), else None."""
+    T0: np.ndarray | None
+    """(4, 4) that pose, else None."""
+
+    @property
+    def build_views(self) -> list:
+        """What the initial model is built from."""
+        return self.fixed_views if self.first_view is None else [self.first_view]
+
+
+def scale_depth(frame: Frame, factor: float) -> Frame:
+    """``frame`` with its depth multiplied by ``factor`` (1 leaves it as read)."""
+    if factor != 1.0:
+        frame.depth = (frame.depth * np.float32(factor)).astype(np.float32)
+    return frame
+
+
+def depth_factor(settings: OnlineSettings) -> float:
+    """Factor from the reader's metres (PNG units taken as millimetres) to true metres."""
+    return 1.0 if not settings.depth_scale else settings.depth_scale / 0.001
+
+
+def start_views(seq, settings: OnlineSettings) -> StartViews:
+    """The start's views (SPEC section 1): posed references, or frame 0 with the pose defining the object frame.
+
+    Used by :class:`OnlineRunner` and by the bench (which caches the initial model built from them).
+    Depth is scaled by ``settings.depth_scale``. Raises SequenceError when the start's inputs are missing.
+    """
+    factor = depth_factor(settings)
+    if settings.start == "refs":
+        refs = seq.refs
+        if refs is None:
+            raise SequenceError(f"{seq.root / 'refs'}: missing (start 'refs' needs posed references; "
+                                "use --first-frame or --model MESH)")
+        views = [scale_depth(refs[i], factor) for i in range(len(refs))]
+        for i, v in enumerate(views):
+            if v.pose is None or v.mask is None:
+                raise SequenceError(f"{refs.root}: reference {refs.names[i]} needs a pose (poses/) and a mask (masks/)")
+        return StartViews(views, None, None)
+    if settings.start == "first_frame":
+        f0 = scale_depth(_read_frame(seq, 0), factor)
+        T0 = first_frame_pose(f0)
+        return StartViews([], Frame(f0.rgb, f0.depth, f0.K, f0.mask, T0.copy(), f0.name), T0)
+    return StartViews([], None, None)
+
+
+def _read_frame(seq, i: int) -> Frame:
+    """Frame ``i`` without its ground-truth pose (only ``eval`` reads ground truth)."""
+    if hasattr(seq, "frame"):
+        try:
+            return seq.frame(i, with_pose=False)
+        except TypeError:  # a reader whose frame() has no with_pose
+            pass
+    f = seq[i]
+    f.pose = None
+    return f
+
+
+def frame_problem(frame: Frame) -> str:
+    """Why a frame's mask cannot be used before the pose engine sees it ("" when it can): "full_mask"."""
+    m = frame.mask
+    if m is not None and m.size and float(np.count_nonzero(m)) >= FULL_MASK_FRACTION * m.size:
+        return "full_mask"
+    return ""
+
+
 def model_builder(model_settings) -> Builder:
     """The default :data:`Builder`: ``core.model.build_model`` with ``model_settings``, returning its mesh."""
     import re
@@ -190,7 +304,7 @@ def _default_estimator(mesh: ObjectMesh, pose_settings):
 def _settings_dict(s) -> dict | None:
     if s is None:
         return None
-    return dataclasses.asdict(s) if dataclasses.is_dataclass(s) else dict(vars(s))
+    return json_safe(dataclasses.asdict(s) if dataclasses.is_dataclass(s) else dict(vars(s)))
 
 
 def _median(xs: list[float]) -> float | None:
@@ -200,14 +314,19 @@ def _median(xs: list[float]) -> float | None:
 # ---------------------------------------------------------------------------------------------- runner
 
 
+class BadFrameStop(UserError):
+    """A frame could not be used and ``on_bad_frame`` is "stop"."""
+
+
 class OnlineRunner:
     """UA-Pose over one sequence, one frame per :meth:`step`.
 
     Args:
         seq_dir: the sequence folder (any format ``core.datasets.open_sequence`` reads), or an
             already opened sequence (e.g. a YCB-Video scene with its object chosen).
-        run_dir: the RUN folder to write (created; files of an earlier run there are overwritten).
-        settings: loop settings (start, thresholds, variant flags).
+        run_dir: the RUN folder to write (SPEC section 9).
+        settings: a :class:`~uapose.core.online.settings.RunSettings` (online, pose, model), or the loop's
+            :class:`OnlineSettings` alone with ``pose_settings`` / ``model_settings`` beside it.
         pose_settings: ``core.pose.PoseSettings`` (default: its defaults). The ``baseline`` flag
             switches its uncertainty filter off (T_u = 1, T_s = 0).
         model_settings: ``core.model.build.ModelSettings`` for every build (default: its defaults).
@@ -218,12 +337,16 @@ class OnlineRunner:
             ``set_model`` (default: ``core.pose.PoseEstimator``).
         rasterizer: ``core.raster`` backend for sampling and projected masks (default: auto).
         on_progress: ``on_progress(stage, fraction)`` during builds ("initial model" / "rebuild").
+        existing: what to do with a non-empty RUN folder: "refuse" (RunFolderError), "overwrite"
+            (remove the previous run's files first) or "resume" (continue after its last complete frame).
     """
 
-    def __init__(self, seq_dir, run_dir: str | Path, settings: OnlineSettings | None = None,
+    def __init__(self, seq_dir, run_dir: str | Path, settings: OnlineSettings | RunSettings | None = None,
                  pose_settings=None, model_settings=None, *, initial_model: ObjectMesh | None = None,
                  builder: Builder | None = None, estimator_factory: Callable | None = None, rasterizer=None,
-                 on_progress: Callable[[str, float], None] | None = None) -> None:
+                 on_progress: Callable[[str, float], None] | None = None, existing: str = "refuse") -> None:
+        if isinstance(settings, RunSettings):
+            settings, pose_settings, model_settings = settings.online, settings.pose, settings.model
         self.settings = settings or OnlineSettings()
         # A path, or a sequence already opened by core.datasets.open_sequence (any format).
         self.seq = seq_dir if hasattr(seq_dir, "names") else open_sequence(seq_dir)
@@ -246,18 +369,21 @@ class OnlineRunner:
         self._rasterizer = rasterizer
         self.on_progress = on_progress
         self._initial_model = initial_model
+        self._depth_factor = depth_factor(self.settings)
 
         n = len(self.seq)
         self.n_frames = min(n, self.settings.max_frames) if self.settings.max_frames else n
         self.pool = MemoryPool(self.settings.t_geo, self.settings.t_conf, self.settings.pool_max,
-                               use_filter=not self.settings.no_pool_filter)
+                               use_filter=not self.settings.no_pool_filter, when_full=self.settings.pool_full)
         self.index = 0
         """Next frame to process."""
         self.model: ObjectMesh | None = None
         self.model_version = 0
+        self._model_file = "model/initial.ply"
         self.records: list[FrameRecord] = []
         self.builds: list[_Build] = []
         self.fixed_views: list[Frame] = []
+        self._first_view: Frame | None = None
         self.T0: np.ndarray | None = None
         self.estimator = None
         self._prev_pose: np.ndarray | None = None
@@ -270,8 +396,13 @@ class OnlineRunner:
         self._prepared = False
         self._closed = False
         self.status = "created"
+        self.error: str | None = None
+        self.resumed_at: list[int] = []
         self.timings: dict = {"initial_build_s": None, "prepare_s": None}
         self._t_start = time.perf_counter()
+
+        self._claimed = claim_run_dir(self.run_dir, self.seq.root, existing)
+        self._resume_state: dict | None = self._check_resume() if self._claimed == "resume" else None
 
     # ------------------------------------------------------------------ start
 
@@ -283,12 +414,75 @@ class OnlineRunner:
     def rebuild_pending(self) -> bool:
         return self._pending is not None
 
+    @property
+    def complete(self) -> bool:
+        """Every frame to process is done."""
+        return self.index >= self.n_frames
+
     def _report(self, stage: str) -> Callable[[float], None]:
         def report(fraction: float) -> None:
             if self.on_progress is not None:
                 self.on_progress(stage, fraction)
 
         return report
+
+    def _check_resume(self) -> dict:
+        """The saved state of the RUN to resume, after checking it was made from this sequence and these settings."""
+        summary = read_summary(self.run_dir)
+        ok, why = same_sequence(summary, self.seq)
+        if not ok:
+            raise RunFolderError(f"{self.run_dir}: cannot resume: the RUN was made from another sequence ({why})")
+        state = read_json(self.run_dir / "state.json")
+        if state.get("version") != 1 or "next_frame" not in state:
+            raise RunFolderError(f"{self.run_dir / 'state.json'}: not a state this version can resume from; use --overwrite")
+        # The settings must be the run's own (a resumed run with other settings would not be that run).
+        free = {"max_frames", "on_bad_frame", "background_rebuild"}
+        recorded = summary.get("settings", {})
+        mine = {"online": self.settings.to_dict(), "pose": _settings_dict(self.pose_settings),
+                "model": _settings_dict(self.model_settings)}
+        diff = []
+        for part, values in mine.items():
+            rec = recorded.get(part)
+            if rec is None or values is None:
+                continue
+            for k, v in json_safe(values).items():
+                if k not in free and k in rec and rec[k] != v:
+                    diff.append(f"{part}.{k} (run: {rec[k]!r}, now: {v!r})")
+        if diff:
+            raise RunFolderError(f"{self.run_dir}: cannot resume with other settings: {', '.join(diff)}; "
+                                 "pass the run's own flags, or --overwrite to start again")
+        return state
+
+    def _check_units(self, frame0: Frame | None) -> None:
+        """Stop with a message naming the likely unit and the flag when depth or model look wrongly scaled."""
+        from ..units import check_depth_against_model, check_depth_against_pose, check_depth_median
+
+        s = self.settings
+        explicit_depth = bool(s.depth_scale)
+        if not explicit_depth:
+            where = self.seq.root / "depth"
+            if frame0 is not None:
+                check_depth_median(frame0, where / f"{frame0.name}.png")
+            for v in self.fixed_views:
+                check_depth_median(v, self.seq.root / "refs" / "depth" / f"{v.name}.png")
+                check_depth_against_pose(v, self.seq.root / "refs" / "depth" / f"{v.name}.png",
+                                         self.seq.root / "refs" / "poses" / f"{v.name}.txt")
+        if frame0 is not None and s.start == "model" and not (explicit_depth or s.mesh_scale):
+            check_depth_against_model(frame0, self.model, self.seq.root / "depth" / f"{frame0.name}.png",
+                                      s.model_path)
+
+    def _load_start_model(self) -> ObjectMesh:
+        from ..units import check_mesh_diameter
+
+        s = self.settings
+        mesh = load_mesh(s.model_path)
+        if s.mesh_scale:
+            mesh = ObjectMesh(mesh.vertices * np.float32(s.mesh_scale), mesh.faces, mesh.colors, mesh.uncertainty)
+        else:
+            check_mesh_diameter(mesh, s.model_path, "--mesh-scale")
+        if s.track_only:
+            mesh.uncertainty[:] = 0.0  # model-based tracking: every vertex counts as seen
+        return mesh
 
     def prepare(self) -> None:
         """Read the start, build (or take) the initial model, create the RUN folder. Called by the first step."""
@@ -298,36 +492,118 @@ class OnlineRunner:
         s = self.settings
         (self.run_dir / "poses").mkdir(parents=True, exist_ok=True)
         (self.run_dir / "model").mkdir(parents=True, exist_ok=True)
-        if s.start == "refs":
-            refs = self.seq.refs
-            if refs is None:
-                raise SequenceError(f"{self.seq.root / 'refs'}: missing (start 'refs' needs posed references; "
-                                    "use start 'first_frame' or 'model')")
-            self.fixed_views = [refs[i] for i in range(len(refs))]
-            for i, v in enumerate(self.fixed_views):
-                if v.pose is None or v.mask is None:
-                    raise SequenceError(f"{refs.root}: reference {refs.names[i]} needs a pose (poses/) and a mask (masks/)")
-        elif s.start == "first_frame":
-            f0 = self.seq[0]
-            self.T0 = first_frame_pose(f0)
-            self.fixed_views = []
-            self._first_view = Frame(f0.rgb, f0.depth, f0.K, f0.mask, self.T0.copy(), f0.name)
-        if self._initial_model is not None:
-            self.model = self._initial_model
-        elif s.start == "model":
-            self.model = load_mesh(s.model_path)
+        start = start_views(self.seq, s)
+        self.fixed_views, self._first_view, self.T0 = start.fixed_views, start.first_view, start.T0
+        if self._resume_state is not None:
+            self._restore(self._resume_state)
         else:
-            views = self.fixed_views if s.start == "refs" else [self._first_view]
-            tb = time.perf_counter()
-            self.model = self._builder(views, self._report("initial model"))
-            self.timings["initial_build_s"] = time.perf_counter() - tb
-        self.model.save_ply(self.run_dir / "model" / "initial.ply")
-        self.estimator = self._estimator_factory(self.model, self.pose_settings)
-        self._csv = FramesCsvWriter(self.run_dir / "frames.csv", CSV_COLUMNS)
+            frame0 = None
+            try:
+                frame0 = self._first_view or scale_depth(_read_frame(self.seq, 0), self._depth_factor)
+            except READ_ERRORS:
+                pass  # frame 0 itself is recorded as failed when it is processed
+            if self._initial_model is not None:
+                self.model = self._initial_model
+            elif s.start == "model":
+                self.model = self._load_start_model()
+            if self.model is not None or s.start != "model":
+                self._check_units(frame0 if frame0 is not None and frame0.mask is not None else None)
+            if self.model is None:
+                tb = time.perf_counter()
+                self.model = self._builder(start.build_views, self._report("initial model"))
+                self.timings["initial_build_s"] = time.perf_counter() - tb
+            self.model.save_ply(self.run_dir / "model" / "initial.ply")
+            self.estimator = self._estimator_factory(self.model, self.pose_settings)
+            self._csv = FramesCsvWriter(self.run_dir / "frames.csv", CSV_COLUMNS)
         self._prepared = True
         self.status = "running"
         self.timings["prepare_s"] = time.perf_counter() - t
         self._write_summary()
+        if self._resume_state is None:
+            self._write_state()
+
+    # ------------------------------------------------------------------ resume
+
+    def _write_state(self) -> None:
+        """RUN/state.json: everything the next frame depends on (written after each complete frame)."""
+        est = {}
+        for name in ESTIMATOR_STATE:
+            if hasattr(self.estimator, name):
+                v = getattr(self.estimator, name)
+                est[name] = [np.asarray(x).tolist() for x in v] if isinstance(v, list) else v
+        pool = []
+        for e in self.pool.entries:
+            mask_file = None
+            if not self.seq.has_mask(e.index) and e.frame.mask is not None:
+                mask_file = f"state/masks/{e.frame.name}.png"
+                if not (self.run_dir / mask_file).is_file():
+                    (self.run_dir / "state" / "masks").mkdir(parents=True, exist_ok=True)
+                    write_mask(self.run_dir / mask_file, e.frame.mask)
+            pool.append({"index": e.index, "seen_iou": e.seen_iou, "pose": np.asarray(e.pose).tolist(), "mask": mask_file})
+        state = {
+            "version": 1, "next_frame": self.index, "model_version": self.model_version, "model_file": self._model_file,
+            "prev_pose": None if self._prev_pose is None else np.asarray(self._prev_pose).tolist(),
+            "T0": None if self.T0 is None else np.asarray(self.T0).tolist(),
+            "added_at_build": self._added_at_build, "pool": pool,
+            "pool_counts": {"n_offered": self.pool.n_offered, "n_added": self.pool.n_added,
+                            "n_replaced": self.pool.n_replaced},
+            "builds": [dataclasses.asdict(b) for b in self.builds], "estimator": est,
+            "timings": {"initial_build_s": self.timings.get("initial_build_s")},
+        }
+        # json.dumps writes floats with repr(): the poses come back bit for bit.
+        atomic_write_json(self.run_dir / "state.json", state, indent=None)
+
+    def _restore(self, state: dict) -> None:
+        """Continue a RUN from its state.json: the model, the pool, the tracker's memory; drop later outputs."""
+        run = self.run_dir
+        nxt = int(state["next_frame"])
+        model_file = run / state["model_file"]
+        if not model_file.is_file():
+            raise RunFolderError(f"{model_file}: missing (the model the run had reached); use --overwrite")
+        self.model = load_mesh(model_file)
+        self._model_file = state["model_file"]
+        self.model_version = int(state["model_version"])
+        self.builds = [_Build(**b) for b in state.get("builds", [])]
+        if state.get("T0") is not None:
+            self.T0 = np.asarray(state["T0"], dtype=np.float64)
+        self.estimator = self._estimator_factory(self.model, self.pose_settings)
+        for name, v in (state.get("estimator") or {}).items():
+            if hasattr(self.estimator, name):
+                setattr(self.estimator, name, [np.asarray(x, dtype=np.float64) for x in v] if isinstance(v, list) else v)
+        for e in state.get("pool", []):
+            f = scale_depth(_read_frame(self.seq, int(e["index"])), self._depth_factor)
+            if e.get("mask"):
+                f.mask = read_mask(run / e["mask"])
+            f.pose = np.asarray(e["pose"], dtype=np.float64)
+            self.pool.entries.append(PoolEntry(int(e["index"]), f, float(e["seen_iou"])))
+        counts = state.get("pool_counts", {})
+        self.pool.n_offered, self.pool.n_added = int(counts.get("n_offered", 0)), int(counts.get("n_added", 0))
+        self.pool.n_replaced = int(counts.get("n_replaced", 0))
+        self._added_at_build = int(state.get("added_at_build", 0))
+        self._prev_pose = None if state.get("prev_pose") is None else np.asarray(state["prev_pose"], dtype=np.float64)
+        self.timings["initial_build_s"] = (state.get("timings") or {}).get("initial_build_s")
+        # Outputs of frames after the last complete one (the frame in progress when it stopped) go.
+        for name in self.seq.names[nxt:]:
+            (run / "poses" / f"{name}.txt").unlink(missing_ok=True)
+        for p in (run / "model").glob("rebuild_*.ply"):
+            try:
+                version = int(p.name.split("_")[1])
+            except (IndexError, ValueError):
+                continue
+            if version > self.model_version:
+                p.unlink()
+        (run / "model" / "final.ply").unlink(missing_ok=True)
+        truncate_frames_csv(run / "frames.csv", nxt)
+        from ..run_folder import read_frames_csv
+
+        for row in read_frames_csv(run):
+            i = int(row["frame"])
+            pose_file = run / "poses" / f"{self.seq.names[i]}.txt"
+            pose = read_pose(pose_file) if pose_file.is_file() else np.full((4, 4), np.nan)
+            self.records.append(FrameRecord.from_row(row, pose))
+        self._csv = FramesCsvWriter(run / "frames.csv", CSV_COLUMNS, append=True)
+        self.index = nxt
+        self.resumed_at = list(read_summary(run).get("resumed_at", [])) + [nxt]
 
     # ------------------------------------------------------------------ one frame
 
@@ -343,16 +619,27 @@ class OnlineRunner:
         t0 = time.perf_counter()
         applied = self._poll_background(i)
 
-        frame = self._load(i)
+        try:
+            frame = self._load(i)
+        except READ_ERRORS as e:
+            return self._failed(i, self.seq.names[i], "unreadable", str(e), t0, applied)
         if frame.mask is None and self._prev_pose is not None:
             frame.mask = projected_mask(self.model, frame.K, self._prev_pose, frame.depth, self._rasterizer)
+        problem = frame_problem(frame)
+        if problem:
+            return self._failed(i, frame.name, problem, f"the mask covers {100 * frame.mask.mean():.0f}% of the image",
+                                t0, applied)
         tp = time.perf_counter()
-        if i == 0 and s.start == "first_frame":
-            result = self.estimator.track(frame, self.T0)
-        elif self._prev_pose is None:
-            result = self.estimator.register(frame)
-        else:
-            result = self.estimator.track(frame, self._prev_pose)
+        try:
+            if i == 0 and s.start == "first_frame":
+                result = self.estimator.track(frame, self.T0)
+            elif self._prev_pose is None:
+                result = self.estimator.register(frame)
+            else:
+                result = self.estimator.track(frame, self._prev_pose)
+        except (np.linalg.LinAlgError, SystemError, ZeroDivisionError, FloatingPointError) as e:
+            # A degenerate observation the numeric kernels cannot solve: a failed frame, not a crashed run.
+            return self._failed(i, frame.name, "pose_engine", f"{type(e).__name__}: {e}", t0, applied)
         pose, score, iou, rate, low, status = _result_fields(result)
         if i == 0 and s.start == "first_frame":
             pose = self.T0.copy()  # frame 0 defines the object frame
@@ -392,28 +679,54 @@ class OnlineRunner:
         if has_pose:  # no file for a frame without any pose: scoring counts it as a failure
             write_pose(self.run_dir / "poses" / f"{frame.name}.txt", pose)
         total_ms = (time.perf_counter() - t0) * 1000.0 - rebuild_ms
+        row_status = "ok" if frame_ok and not low else "low_confidence" if frame_ok else f"failed:{status}"
         rec = FrameRecord(index=i, name=frame.name, pose=pose, score=score, seen_iou=iou, uncertainty_rate=rate,
-                          low_confidence=low, status=status, in_pool=joined, pool_reason=reason,
+                          low_confidence=low, status=row_status, in_pool=joined, pool_reason=reason,
                           pool_size=len(self.pool), triggered=triggered, rebuilt=applied,
-                          model_version=self.model_version, ms=total_ms, pose_ms=pose_ms, rebuild_ms=rebuild_ms)
+                          model_version=self.model_version, ms=total_ms, pose_ms=pose_ms, rebuild_ms=rebuild_ms,
+                          reason="" if frame_ok else status)
+        return self._finish_frame(rec)
+
+    def _finish_frame(self, rec: "FrameRecord") -> "FrameRecord":
+        """Write the frame's row and the state after it; stop on a bad frame when told to."""
         self._csv.write(**rec.csv_row())
         self.records.append(rec)
         self.index += 1
+        self._write_state()
+        if rec.status.startswith("failed:") and self.settings.on_bad_frame == "stop":
+            raise BadFrameStop(f"frame {rec.index} ({rec.name}): {rec.status[7:]}"
+                               f"{': ' + rec.reason if rec.reason and rec.reason != rec.status[7:] else ''}; "
+                               "stopped (--on-bad-frame stop); --resume continues after it")
         return rec
+
+    def _failed(self, i: int, name: str, why: str, detail: str, t0: float, applied: bool) -> "FrameRecord":
+        """A frame that cannot be used: recorded as failed; the tracker keeps its previous pose (written when it has one)."""
+        held = self._prev_pose
+        pose = np.full((4, 4), np.nan) if held is None or why == "unreadable" else held.copy()
+        if np.all(np.isfinite(pose)):
+            write_pose(self.run_dir / "poses" / f"{name}.txt", pose)
+        nan = float("nan")
+        rec = FrameRecord(index=i, name=name, pose=pose, score=nan, seen_iou=nan, uncertainty_rate=nan,
+                          low_confidence=True, status=f"failed:{why}", in_pool=False, pool_reason=why,
+                          pool_size=len(self.pool), triggered=False, rebuilt=applied, model_version=self.model_version,
+                          ms=(time.perf_counter() - t0) * 1000.0, pose_ms=0.0, reason=detail.replace("\n", " "))
+        return self._finish_frame(rec)
 
     def _load(self, i: int) -> Frame:
         """Frame ``i``, read ahead in a worker thread (PNG decoding releases the GIL) while ``i - 1`` runs."""
         from concurrent.futures import ThreadPoolExecutor
 
         ahead = self._ahead
-        frame = ahead[1].result() if ahead is not None and ahead[0] == i else self.seq[i]
         if i + 1 < self.n_frames:
             if self._loader is None:
                 self._loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uapose-read")
-            self._ahead = (i + 1, self._loader.submit(self.seq.__getitem__, i + 1))
+            self._ahead = (i + 1, self._loader.submit(self._read, i + 1))
         else:
             self._ahead = None
-        return frame
+        return ahead[1].result() if ahead is not None and ahead[0] == i else self._read(i)
+
+    def _read(self, i: int) -> Frame:
+        return scale_depth(_read_frame(self.seq, i), self._depth_factor)
 
     def _rebuild_views(self) -> tuple[list[Frame], list[int]]:
         """The fixed views plus the sampled pool frames; and the sampled frames' sequence indices."""
@@ -433,7 +746,11 @@ class OnlineRunner:
         b = _Build(self.model_version, trigger_frame, applied_frame, used, n_views, seconds)
         if self.settings.save_rebuilds:
             name = f"rebuild_{self.model_version:03d}_frame{trigger_frame:06d}.ply"
-            mesh.save_ply(self.run_dir / "model" / name)
+        else:
+            name = "current.ply"  # the model a resumed run continues with
+        mesh.save_ply(self.run_dir / "model" / name)
+        self._model_file = f"model/{name}"
+        if self.settings.save_rebuilds:
             b.path = f"model/{name}"
         self.builds.append(b)
 
@@ -456,11 +773,15 @@ class OnlineRunner:
     # ------------------------------------------------------------------ whole runs
 
     def run(self, progress: bool = True) -> dict:
-        """Process every remaining frame (progress bar when ``progress`` and on a terminal); returns the summary."""
+        """Process every remaining frame (progress bar when ``progress`` and on a terminal); returns the summary.
+
+        Ctrl-C closes the run as "interrupted", an exception as "failed" with its message; both save the
+        current model and the summary before the exception goes on to the caller.
+        """
         from tqdm import tqdm
 
         bar = tqdm(total=self.n_frames, initial=self.index, desc=f"uapose {self.settings.variant}", unit="frame",
-                   disable=None if progress else True, dynamic_ncols=True)
+                   disable=None if progress else True, dynamic_ncols=True, file=sys.stderr)
         user_cb = self.on_progress
 
         def show(stage: str, fraction: float) -> None:
@@ -477,55 +798,90 @@ class OnlineRunner:
                 bar.update(1)
                 bar.set_postfix(seen_iou=f"{rec.seen_iou:.2f}", pool=rec.pool_size, rebuilds=self.n_rebuild,
                                 refresh=False)
+        except KeyboardInterrupt:
+            bar.close()
+            self.close(wait_for_rebuild=False, status="interrupted", error="interrupted (Ctrl-C)")
+            raise
+        except BaseException as e:
+            bar.close()
+            self.close(wait_for_rebuild=False, status="failed", error=f"{type(e).__name__}: {e}")
+            raise
         finally:
             bar.close()
             self.on_progress = user_cb
         return self.close()
 
-    def close(self, wait_for_rebuild: bool = True) -> dict:
+    def close(self, wait_for_rebuild: bool = True, status: str | None = None, error: str | None = None) -> dict:
         """Finish: write RUN/model/final.ply and RUN/summary.json; safe to call twice or after a cancel.
 
         A background rebuild still running is awaited and applied when ``wait_for_rebuild`` and the
         sequence is complete; otherwise it is cancelled (it stops at its next progress report).
+        ``status`` overrides the outcome ("interrupted" / "failed", with ``error``); by default it is
+        "done" when every frame was processed, else "interrupted".
         """
         if self._closed:
             return self.summary()
-        complete = self.index >= self.n_frames
-        if self._pending is not None:
-            if not (wait_for_rebuild and complete):
-                self._pending.cancel()
-            self._poll_background(self.index, wait=True)
-        if self.model is not None:
-            self.model.save_ply(self.run_dir / "model" / "final.ply")
-        if self._csv is not None:
-            self._csv.close()
-        if self._loader is not None:
-            self._loader.shutdown(wait=True, cancel_futures=True)
-        self.status = "done" if complete else "cancelled"
-        self._closed = True
+        complete = self.complete
+        try:
+            if self._pending is not None:
+                if not (wait_for_rebuild and complete):
+                    self._pending.cancel()
+                self._poll_background(self.index, wait=True)
+                if self._prepared:
+                    self._write_state()
+        finally:
+            if self.model is not None and self._prepared:
+                self.model.save_ply(self.run_dir / "model" / "final.ply")
+            if self._csv is not None:
+                self._csv.close()
+            if self._loader is not None:
+                self._loader.shutdown(wait=True, cancel_futures=True)
+            self.status = status or ("done" if complete else "interrupted")
+            self.error = error
+            self._closed = True
         return self._write_summary()
 
     def __enter__(self) -> "OnlineRunner":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close(wait_for_rebuild=exc[0] is None)
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        elif issubclass(exc_type, KeyboardInterrupt):
+            self.close(wait_for_rebuild=False, status="interrupted", error="interrupted (Ctrl-C)")
+        else:
+            self.close(wait_for_rebuild=False, status="failed", error=f"{exc_type.__name__}: {exc}")
 
     # ------------------------------------------------------------------ summary
 
     def summary(self) -> dict:
         recs = self.records
-        track = [r for r in recs if r.index > 0 and not r.triggered and not r.rebuilt]
+        track = [r for r in recs if r.index > 0 and not r.triggered and not r.rebuilt
+                 and not r.status.startswith("failed:")]
+        statuses: dict[str, int] = {}
+        for r in recs:
+            statuses[r.status] = statuses.get(r.status, 0) + 1
         return {
             "seq": str(self.seq.root),
+            "seq_format": getattr(self.seq, "format", "spec"),
+            "seq_object": getattr(self.seq, "object", None),
+            "seq_fingerprint": sequence_fingerprint(self.seq),
             "start": self.settings.start,
-            "variant": self.settings.variant,
+            "model_path": self.settings.model_path or None,
+            "variant": self.settings.variant if not self.settings.track_only else "track_only",
             "status": self.status,
+            "complete": self.status == "done" and self.complete,
+            "error": self.error,
             "n_frames": len(recs),
             "n_frames_total": self.n_frames,
+            "n_frames_sequence": len(self.seq),
+            "n_failed": sum(1 for r in recs if r.status.startswith("failed:")),
+            "statuses": statuses,
+            "resumed_at": self.resumed_at,
             "n_rebuild": self.n_rebuild,
             "rebuilds": [dataclasses.asdict(b) for b in self.builds],
             "pool": [e.index for e in self.pool.entries],
+            "pool_replaced": self.pool.n_replaced,
             "settings": {"online": self.settings.to_dict(), "pose": _settings_dict(self.pose_settings),
                          "model": _settings_dict(self.model_settings)},
             "timings": {
@@ -543,9 +899,7 @@ class OnlineRunner:
     def _write_summary(self) -> dict:
         s = self.summary()
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        tmp = self.run_dir / "summary.json.tmp"
-        tmp.write_text(json.dumps(_finite(s), indent=1))
-        tmp.replace(self.run_dir / "summary.json")
+        atomic_write_json(self.run_dir / "summary.json", s)
         return s
 
 
@@ -553,16 +907,3 @@ def _cpu_count() -> int:
     import os
 
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
-def _finite(x):
-    """JSON-safe copy: non-finite floats become None, numpy scalars become Python numbers."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x

@@ -1,8 +1,11 @@
 """Settings of the UA-Pose online loop (SPEC sections 3-4; paper sections 3.3-3.4, supp. B).
 
-One flat dataclass, so that ``cli/_settings.py`` turns each field into a ``--flag``; the pose engine
-(:class:`~uapose.core.pose.PoseSettings`) and the model builder (``ModelSettings``) keep their own
-settings, passed beside this one. The defaults are the paper's: T_geo = 10 degrees, T_conf = 0.5,
+:class:`OnlineSettings` is flat, so that ``cli/_settings.py`` turns each field into a ``--flag``; the
+pose engine (:class:`~uapose.core.pose.PoseSettings`) and the model builder (``ModelSettings``) keep
+their own settings. :class:`RunSettings` nests the three (``RunSettings(online, pose, model)``): the CLI,
+the add-on and the bench build one and hand it to ``OnlineRunner``; its fields' metadata say which flag
+prefix each part gets (``--sdf-steps``), and which pose flags are renamed because an input flag took the
+name (``--depth-scale`` is the depth unit; the pose engine's Huber scale is ``--pose-depth-scale``). The defaults are the paper's: T_geo = 10 degrees, T_conf = 0.5,
 T_complete = 0.7, a pool of at most 30 frames. The paper does not give K (frames sampled for a
 rebuild); K = 12 here.
 
@@ -24,6 +27,8 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 START_MODES = ("refs", "first_frame", "model")
+BAD_FRAME_POLICIES = ("skip", "stop")
+POOL_FULL_POLICIES = ("replace", "keep")
 VARIANTS = ("full", "baseline", "no_completion", "complete_every_insert", "no_pool_filter", "geodesic_sampling")
 
 
@@ -36,12 +41,24 @@ class OnlineSettings:
         "help": "initial model: posed references SEQ/refs (paper), the first test frame's RGB-D, or a given mesh (--model-path)"})
     model_path: str = field(default="", metadata={
         "help": "mesh file for --start model (PLY with an 'uncertainty' vertex attribute keeps it; other files count as fully seen)"})
+    track_only: bool = field(default=False, metadata={
+        "help": "model-based tracking (FoundationPose's setting; what --model MESH sets): the start model counts as fully seen, no pool, no completion"})
+
+    # ---- input units (0 = the SPEC's units, checked for plausibility; an explicit value skips the check)
+    depth_scale: float = field(default=0.0, metadata={
+        "help": "metres per depth-PNG unit (0 = millimetres, i.e. 0.001, checked: a masked median outside 0.1-10 m stops the run); e.g. 0.0001 for 0.1 mm units"})
+    mesh_scale: float = field(default=0.0, metadata={
+        "help": "metres per unit of the --model / --model-path mesh (0 = metres, checked: a diameter outside 5 mm-3 m stops the run); 0.001 for millimetres"})
+    on_bad_frame: Literal["skip", "stop"] = field(default="skip", metadata={
+        "help": "a frame that cannot be read or has no usable mask/depth: record it as failed in frames.csv and go on (skip), or stop the run (stop)"})
 
     # ---- memory pool (paper: T_geo = 10 deg, T_conf = 0.5, at most 30 frames)
     t_geo: float = field(default=10.0, metadata={
         "help": "T_geo (degrees): a frame joins the pool only if its rotation differs from the last added frame's by more"})
     t_conf: float = field(default=0.5, metadata={"help": "T_conf: a frame joins the pool only if its seen IoU exceeds this"})
-    pool_max: int = field(default=30, metadata={"help": "largest memory pool; a full pool accepts no new frame"})
+    pool_max: int = field(default=30, metadata={"help": "largest memory pool (paper: 30)"})
+    pool_full: Literal["replace", "keep"] = field(default="replace", metadata={
+        "help": "a full pool: a new confident, novel frame replaces the entry whose viewpoint is closest to another entry (replace; completion goes on over long sequences), or the pool keeps its frames (keep)"})
 
     # ---- completion (paper: T_complete = 0.7; K is not given in the paper)
     t_complete: float = field(default=0.7, metadata={"help": "T_complete: rebuild the model when a frame's seen IoU falls below this"})
@@ -83,6 +100,14 @@ class OnlineSettings:
             raise ValueError(f"OnlineSettings.sampling_size: must be >= 8 pixels, got {self.sampling_size}")
         if self.min_new_frames < 0 or self.max_frames < 0:
             raise ValueError("OnlineSettings.min_new_frames, max_frames: must be >= 0")
+        if self.depth_scale < 0 or self.mesh_scale < 0:
+            raise ValueError("OnlineSettings.depth_scale, mesh_scale: must be > 0 (or 0 for the default units)")
+        if self.on_bad_frame not in BAD_FRAME_POLICIES:
+            raise ValueError(f"OnlineSettings.on_bad_frame: expected one of {BAD_FRAME_POLICIES}, got {self.on_bad_frame!r}")
+        if self.pool_full not in POOL_FULL_POLICIES:
+            raise ValueError(f"OnlineSettings.pool_full: expected one of {POOL_FULL_POLICIES}, got {self.pool_full!r}")
+        if self.track_only and self.start != "model":
+            raise ValueError("OnlineSettings.track_only: needs start='model' and a model_path (the mesh to track)")
 
     # ---- what the flags mean, in one place
     @property
@@ -93,11 +118,11 @@ class OnlineSettings:
 
     @property
     def uses_pool(self) -> bool:
-        return not self.baseline
+        return not (self.baseline or self.track_only)
 
     @property
     def completes(self) -> bool:
-        return not (self.baseline or self.no_completion)
+        return not (self.baseline or self.no_completion or self.track_only)
 
     @property
     def uncertainty_filter(self) -> bool:
@@ -106,6 +131,56 @@ class OnlineSettings:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _pose_settings():
+    from ..pose.settings import PoseSettings
+
+    return PoseSettings()
+
+
+def _model_settings():
+    from ..model.settings import ModelSettings
+
+    return ModelSettings()
+
+
+@dataclass
+class RunSettings:
+    """Everything one run needs, nested: the loop, the pose engine and the model builder.
+
+    Built once by the CLI (``cli/_settings.dataclass_from_args(RunSettings, args)``), the add-on and the
+    bench, and handed to ``OnlineRunner``. ``settings["online"]`` etc. also work (the add-on's older dict).
+    """
+
+    online: OnlineSettings = field(default_factory=OnlineSettings, metadata={
+        "help": "the online loop (start, pool, completion, variants, input units)", "prefix": ""})
+    pose: "object" = field(default_factory=_pose_settings, metadata={
+        "help": "the pose engine (core.pose.PoseSettings)", "prefix": "",
+        "renames": {"depth_scale": "pose-depth-scale"}})
+    model: "object" = field(default_factory=_model_settings, metadata={
+        "help": "the SDF model builder (core.model.settings.ModelSettings)", "prefix": "sdf-"})
+
+    @staticmethod
+    def field_classes() -> dict:
+        """{field name: dataclass} of the three parts (the annotations above are loose to keep imports light)."""
+        from ..model.settings import ModelSettings
+        from ..pose.settings import PoseSettings
+
+        return {"online": OnlineSettings, "pose": PoseSettings, "model": ModelSettings}
+
+    def __getitem__(self, key: str):
+        if key not in ("online", "pose", "model"):
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __setitem__(self, key: str, value) -> None:
+        if key not in ("online", "pose", "model"):
+            raise KeyError(key)
+        setattr(self, key, value)
+
+    def to_dict(self) -> dict:
+        return {k: dataclasses.asdict(getattr(self, k)) for k in ("online", "pose", "model")}
 
 
 def variant_settings(variant: str, **overrides) -> OnlineSettings:
