@@ -153,20 +153,16 @@ def model_settings_for(bench: BenchSettings):
 
 def initial_model(seq: Path, model_settings, cache: Path, start: str = "refs"):
     """The model a ``start`` run begins with, built once per sequence and cached as PLY."""
+    from ..core.datasets import open_sequence
     from ..core.mesh import load_mesh
-    from ..core.online.loop import model_builder, first_frame_pose
-    from ..core.sequence import Frame, Sequence
+    from ..core.online.loop import model_builder, start_views
+    from ..core.online.settings import OnlineSettings
 
     key = _digest({"seq": seq.name, "start": start, "model": dataclasses.asdict(model_settings)})
     path = cache / "models" / f"{seq.name}-{start}-{key}.ply"
     if path.is_file():
         return load_mesh(path), None
-    sq = Sequence(seq)
-    if start == "refs":
-        views = list(sq.refs)
-    else:
-        f0 = sq[0]
-        views = [Frame(f0.rgb, f0.depth, f0.K, f0.mask, first_frame_pose(f0), f0.name)]
+    views = start_views(open_sequence(seq), OnlineSettings(start=start)).build_views  # what OnlineRunner builds from
     t = time.perf_counter()
     mesh = model_builder(model_settings)(views, None)
     secs = time.perf_counter() - t
@@ -179,12 +175,17 @@ def initial_model(seq: Path, model_settings, cache: Path, start: str = "refs"):
 
 def run_variant(seq: Path, run_dir: Path, variant: str, mesh, model_settings, pose_settings=None,
                 progress: bool = False, **online) -> dict:
-    """Run one variant over one sequence (initial model given) and score it."""
+    """Run one variant over one sequence (initial model given) and score it.
+
+    ``run_dir`` is the bench's own folder for this run: a previous run there is replaced.
+    """
     from ..core.evaluation import evaluate_run
     from ..core.online import OnlineRunner, variant_settings
+    from ..core.online.settings import RunSettings
+    from ..core.pose.settings import PoseSettings
 
-    settings = variant_settings(variant, **online)
-    runner = OnlineRunner(seq, run_dir, settings, pose_settings, model_settings, initial_model=mesh)
+    settings = RunSettings(variant_settings(variant, **online), pose_settings or PoseSettings(), model_settings)
+    runner = OnlineRunner(seq, run_dir, settings, initial_model=mesh, existing="overwrite")
     t = time.perf_counter()
     summary = runner.run(progress=progress)
     wall = time.perf_counter() - t
@@ -279,7 +280,7 @@ def results_markdown(results: dict) -> str:
 
 
 def write_results(out: Path, results: dict) -> None:
-    from .eval import _json_safe
+    from ..core.io_utils import json_safe as _json_safe
 
     tmp = out / "results.json.tmp"
     slim = dict(results)
@@ -416,11 +417,7 @@ def run(args: argparse.Namespace) -> int:
     t_all = time.perf_counter()
     build_s = []
     for spec in specs:
-        try:
-            mesh_path = ycb_mesh(spec.obj)
-        except FileNotFoundError as e:
-            print(f"bench: {e}", file=sys.stderr)
-            return 1
+        mesh_path = ycb_mesh(spec.obj)  # a missing scan: FileNotFoundError, one line and exit 2 (cli.main)
         seq = ensure_sequence(mesh_path, spec.motion, spec.seed, bench, cache, spec.name)
         mesh, secs = initial_model(seq, model_settings, cache)
         if secs is not None:

@@ -63,7 +63,9 @@ def _mesh_path(name: str) -> Path:
         return p
     cand = _YCB / name / f"{name}.obj"
     if not cand.is_file():
-        raise SystemExit(f"bench-model: no mesh file {name!r} and no {cand}")
+        from ..core.errors import UserError
+
+        raise UserError(f"no mesh file {name!r} and no {cand}")
     return cand
 
 

@@ -92,11 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
     s = dataclass_from_args(BenchRenderSettings, args)
     path = Path(s.mesh) if s.mesh else (_SHARED_MUSTARD if _SHARED_MUSTARD.is_file() else _BUNDLED_MUSTARD)
-    try:
-        mesh = load_mesh(path)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"uapose bench-render: {e}")
-        return 1
+    mesh = load_mesh(path)  # a bad file: one line on stderr, exit 2 (cli.main)
     rng = np.random.default_rng(s.seed)
     # a partial model: the half of the surface with x above the centre is "unseen"
     mesh.uncertainty = (mesh.vertices[:, 0] > mesh.center[0]).astype(np.float32)

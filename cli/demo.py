@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from ..core.assets import demo_mesh
     from .bench import (BenchSettings, _f, ensure_sequence, initial_model, model_settings_for, plot_adds_curves,
                         plot_timeline, run_variant)
-    from .eval import _json_safe
+    from ..core.io_utils import json_safe as _json_safe
 
     torch.set_num_threads(max(1, args.threads))
     t_all = time.perf_counter()

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
+import sys
 from pathlib import Path
 
 
@@ -14,35 +13,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the results to this JSON file")
     p.add_argument("--align", choices=["auto", "first-frame", "none"], default="auto",
                    help="align the trajectory to ground truth through frame 0 (auto: when the run started from the first frame)")
-
-
-def _json_safe(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None  # a failed frame (no pose): standard JSON has no infinity
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_json_safe(v) for v in x]
-    return x
+    p.add_argument("--force", action="store_true", help="score a RUN whose summary names another sequence")
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.errors import UserError
     from ..core.evaluation import evaluate_run
-    from ..core.sequence import SequenceError
+    from ..core.io_utils import atomic_write_json
 
-    try:
-        r = evaluate_run(args.seq, args.run, align=args.align)
-    except (SequenceError, FileNotFoundError, ValueError) as e:
-        print(f"uapose eval: {e}")
-        return 1
+    if args.json is not None and args.json.is_dir():
+        raise UserError(f"{args.json}: is a folder; --json takes a file name (e.g. {args.json / 'eval.json'})")
+    r = evaluate_run(args.seq, args.run, align=args.align, force=args.force)
+    for w in r["warnings"]:
+        print(f"uapose eval: warning: {w}", file=sys.stderr)
     cd = "n/a" if r["cd_cm"] is None else f"{r['cd_cm']:.3f}"
     nreb = "n/a" if r["n_rebuild"] is None else str(r["n_rebuild"])
     print(f"{'frames':>8} {'missing':>8} {'ADD AUC':>8} {'ADD-S AUC':>10} {'CD (cm)':>8} {'N_rebuild':>10}")
     print(f"{r['n_frames']:>8} {r['n_missing']:>8} {r['add_auc']:>8.2f} {r['adds_auc']:>10.2f} {cd:>8} {nreb:>10}")
     if r["aligned"]:
         print("(trajectory aligned to ground truth through frame 0)")
+    print(f"complete: {'yes' if r['complete'] else 'no'} (run status {r['run_status']})")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(_json_safe(r), indent=1))
+        atomic_write_json(args.json, r)
         print(f"wrote {args.json}")
     return 0

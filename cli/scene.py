@@ -26,24 +26,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.errors import UserError
     from ..core.run_folder import read_summary
-    from ..core.sequence import SequenceError
 
+    if not args.run.is_dir():
+        raise UserError(f"{args.run}: not a RUN folder (missing or a file)")
     seq = args.seq
     if seq is None:
-        recorded = read_summary(args.run).get("seq")
+        summary = read_summary(args.run)
+        recorded = summary.get("seq") or summary.get("sequence")  # "sequence": RUNs of the old model-based loop
         if not recorded:
-            print(f"uapose scene: {args.run / 'summary.json'} names no sequence; pass --seq")
-            return 1
+            raise UserError(f"{args.run / 'summary.json'}: names no sequence; pass --seq")
         seq = Path(recorded)
-    try:
-        from ..uapose_addon.headless import build_scene_files
+    from ..uapose_addon.headless import build_scene_files
 
-        written = build_scene_files(seq, args.run, args.out, frame=args.frame, size=args.size,
-                                    uncertainty=args.uncertainty)
-    except (SequenceError, FileNotFoundError, ValueError) as e:
-        print(f"uapose scene: {e}")
-        return 1
+    written = build_scene_files(seq, args.run, args.out, frame=args.frame, size=args.size,
+                                uncertainty=args.uncertainty)
     for p in written:
         print(f"wrote {p}")
     return 0

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import add, adds, align_to_first_frame, auc, chamfer_distance_cm, sample_surface
-from .run_folder import read_run_poses, read_summary
 from .datasets import open_sequence
+from .run_folder import RunFolderError, read_run_poses, read_summary, same_sequence
 from .sequence import SequenceError
 
 N_CD_POINTS = 20000
@@ -23,21 +23,42 @@ def _load_trimesh(path: Path):
     return mesh
 
 
-def evaluate_run(seq_dir: str | Path, run_dir: str | Path, align: str = "auto") -> dict:
+def evaluate_run(seq_dir: str | Path, run_dir: str | Path, align: str = "auto", force: bool = False) -> dict:
     """ADD / ADD-S AUC over every frame with ground truth, and the final model's Chamfer distance.
 
     Args:
         align: "auto" (align through frame 0 when RUN/summary.json says the run started from the
             first frame), "first-frame" or "none".
+        force: score a RUN whose summary names another sequence (refused otherwise).
 
     Returns:
         dict with add_auc, adds_auc, cd_cm (None without RUN/model/final.ply or SEQ/model/),
-        n_frames, n_rebuild (None when unknown), aligned, per_frame [{frame, add_m, adds_m, missing}].
+        n_frames, n_rebuild (None when unknown), aligned, per_frame [{frame, add_m, adds_m, missing}],
+        complete (the run finished every frame of the sequence), run_status, n_frames_done, and
+        warnings (lines for the user: an incomplete run, frames the run never reached).
         A frame without a pose file scores as a failure (infinite error).
     """
     seq = seq_dir if hasattr(seq_dir, "names") else open_sequence(seq_dir)
     run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunFolderError(f"{run_dir}: not a RUN folder (missing or a file)")
     summary = read_summary(run_dir)
+    same, why = same_sequence(summary, seq)
+    if not same and not force:
+        raise RunFolderError(f"{run_dir}: made from another sequence than {seq.root} ({why}); "
+                             "pass --force to score it anyway")
+    warnings = [] if same else [f"the RUN was made from another sequence ({why}); scored because of --force"]
+    status = summary.get("status")
+    n_done = summary.get("n_frames")
+    if status is None:
+        warnings.append(f"{run_dir / 'summary.json'}: missing; cannot tell whether the run finished")
+    elif status != "done":
+        err = summary.get("error")
+        warnings.append(f"the run is incomplete ({status} after {n_done} of {summary.get('n_frames_total')} frames"
+                        f"{': ' + err if err else ''}); the frames it never reached count as failures")
+    elif summary.get("n_frames_total") is not None and summary["n_frames_total"] < len(seq):
+        warnings.append(f"the run processed {summary['n_frames_total']} of the sequence's {len(seq)} frames "
+                        "(--max-frames); the rest count as failures")
     gt = seq.gt_poses()
     scored = [i for i, T in enumerate(gt) if T is not None]
     if not scored:
@@ -86,5 +107,10 @@ def evaluate_run(seq_dir: str | Path, run_dir: str | Path, align: str = "auto") 
         "n_missing": sum(1 for f in per_frame if not np.isfinite(f["add_m"])),
         "n_rebuild": summary.get("n_rebuild"),
         "aligned": align == "first-frame",
+        "complete": status == "done" and (summary.get("n_frames_total") or 0) >= len(seq),
+        "run_status": status,
+        "n_frames_done": n_done,
+        "n_failed_frames": summary.get("n_failed"),
+        "warnings": warnings,
         "per_frame": per_frame,
     }

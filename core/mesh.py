@@ -105,12 +105,18 @@ def load_mesh(path: str | Path) -> ObjectMesh:
     """
     import trimesh
 
+    from .errors import UserError
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
-    loaded = trimesh.load(path, process=False, force="mesh")
+    try:
+        loaded = trimesh.load(path, process=False, force="mesh")
+    except (ValueError, KeyError, IndexError, AttributeError, TypeError, OSError) as e:
+        # trimesh's messages do not name the file ("not a mesh" can read as a KeyError)
+        raise UserError(f"{path}: cannot read a triangle mesh ({type(e).__name__}: {e})") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise ValueError(f"{path}: no triangle mesh in the file")
+        raise UserError(f"{path}: no triangle mesh in the file")
     uncertainty = None
     raw = loaded.metadata.get("_ply_raw", {}).get("vertex", {}).get("data") if loaded.metadata else None
     if raw is not None and "uncertainty" in raw.dtype.names:

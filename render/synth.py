@@ -23,6 +23,8 @@ from typing import Literal
 
 import numpy as np
 
+from ..core.errors import UserError
+
 from ..core.se3 import look_at_rotation, make_transform, so3_exp
 from ..core.sequence import Frame, write_frame, write_K
 from .assets import TexturedMesh, load_textured_mesh
@@ -45,6 +47,8 @@ class SynthSettings:
 
     out: str = field(default="seq", metadata={"help": "output sequence folder (SPEC section 8 layout)"})
     mesh: str = field(default=str(DEFAULT_MESH), metadata={"help": "object mesh (OBJ+MTL+texture, PLY, GLB) in metres"})
+    mesh_scale: float = field(default=0.0, metadata={
+        "help": "metres per mesh unit (0 = metres, checked: a diameter outside 5 mm-3 m stops; 0.001 for a mesh in millimetres)"})
     frames: int = field(default=120, metadata={"help": "number of test frames"})
     motion: Literal["robot", "hand", "static"] = field(
         default="robot", metadata={"help": "robot: held object turning >= 180 deg; hand: fast, hand-occluded; static: moving camera"})
@@ -177,16 +181,28 @@ def synthesize(settings: SynthSettings) -> Path:
     """Render the sequence of ``settings`` into ``settings.out`` and return that folder."""
     s = settings
     if s.frames < 1:
-        raise ValueError(f"frames: need at least 1, got {s.frames}")
+        raise UserError(f"--frames: need at least 1, got {s.frames}")
     if s.motion not in MOTIONS:
-        raise ValueError(f"motion: expected one of {sorted(MOTIONS)}, got {s.motion!r}")
+        raise UserError(f"--motion: expected one of {sorted(MOTIONS)}, got {s.motion!r}")
     if s.noise not in ("kinect", "none"):
-        raise ValueError(f"noise: expected 'kinect' or 'none', got {s.noise!r}")
+        raise UserError(f"--noise: expected 'kinect' or 'none', got {s.noise!r}")
     if s.refs < 0 or s.distractors < 0:
-        raise ValueError(f"refs, distractors: must be >= 0, got {s.refs}, {s.distractors}")
+        raise UserError(f"--refs, distractors: must be >= 0, got {s.refs}, {s.distractors}")
+    if s.mesh_scale < 0:
+        raise UserError(f"--mesh-scale: must be > 0 (or 0 for metres), got {s.mesh_scale}")
     mesh_path = Path(s.mesh)
     if not mesh_path.is_file():
-        raise FileNotFoundError(f"mesh: file not found: {mesh_path}")
+        raise FileNotFoundError(f"--mesh: file not found: {mesh_path}")
+    scale = s.mesh_scale or 1.0
+    try:
+        obj = load_textured_mesh(mesh_path, max_texture=s.max_texture, scale=scale)
+    except (ValueError, KeyError, IndexError, OSError, AttributeError, TypeError) as e:
+        # trimesh's messages do not name the file (or the problem: "not a mesh" reads as a KeyError)
+        raise UserError(f"{mesh_path}: cannot read a triangle mesh ({type(e).__name__}: {e})") from None
+    if not s.mesh_scale:
+        from ..core.units import check_mesh_diameter
+
+        check_mesh_diameter(obj, mesh_path, "--mesh-scale")
     out = Path(s.out)
     if out.exists() and any(out.iterdir()):
         if not (out / "meta.json").is_file():
@@ -198,7 +214,6 @@ def synthesize(settings: SynthSettings) -> Path:
     rng = np.random.default_rng(s.seed)
     rng_motion, rng_scene, rng_light, rng_noise = (np.random.default_rng(x) for x in rng.integers(0, 2**63, 4))
     K = intrinsics(s)
-    obj = load_textured_mesh(mesh_path, max_texture=s.max_texture)
     center = obj.center
 
     # Trajectory.
@@ -231,14 +246,22 @@ def synthesize(settings: SynthSettings) -> Path:
     noise = KinectNoise()
 
     write_K(out / "cam_K.txt", K)
-    copy_model(mesh_path, out / "model")
+    if scale == 1.0:
+        copy_model(mesh_path, out / "model")
+    else:  # the ground truth in metres, as eval expects
+        import trimesh
+
+        (out / "model").mkdir(parents=True, exist_ok=True)
+        tm = trimesh.load(mesh_path, process=False, force="mesh")
+        tm.apply_scale(scale)
+        tm.export(out / "model" / f"{mesh_path.stem}.ply")
     travel, max_from_first = rotation_travel(gt)
     meta = {
         "generator": "uapose synth",
         "settings": {k: (v if not isinstance(v, Path) else str(v)) for k, v in dataclasses.asdict(s).items()
                      if k not in ("out", "quiet")},
         "mesh": str(mesh_path),
-        "model": f"model/{mesh_path.name}",
+        "model": f"model/{mesh_path.name if scale == 1.0 else mesh_path.stem + '.ply'}",
         "seed": s.seed,
         "motion": {"type": s.motion, "rotation_travel_deg": round(travel, 3),
                    "max_rotation_from_first_deg": round(max_from_first, 3)},

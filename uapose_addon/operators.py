@@ -24,8 +24,9 @@ def _abspath(p: str) -> str:
     return bpy.path.abspath(p) if p else ""
 
 
-def method_settings(pg) -> dict:
-    """The method's settings dataclasses filled from the panel: ``{"online", "pose", "model"}``.
+def method_settings(pg):
+    """The method's settings filled from the panel: a ``core.online.settings.RunSettings`` (online, pose,
+    model; ``s["online"]`` works too).
 
     Every field whose name is a panel property (or aliased in :data:`ALIASES`) takes the panel's
     value; the rest keep the dataclass defaults.
@@ -53,7 +54,9 @@ def method_settings(pg) -> dict:
             values["model_path"] = _abspath(pg.model_path)
             values["max_frames"] = pg.max_frames
         out[key] = cls(**values)
-    return out
+    from ..core.online.settings import RunSettings
+
+    return RunSettings(**out)
 
 
 def resolve_run_dir(pg) -> Path:
@@ -213,7 +216,7 @@ def _make_runner_factory(pg, seq: Path, run: Path):
     def factory(on_progress):
         from ..core.online import OnlineRunner
 
-        return OnlineRunner(seq, run, s["online"], s["pose"], s["model"], on_progress=on_progress)
+        return OnlineRunner(seq, run, s, on_progress=on_progress)
 
     return factory
 
