@@ -462,7 +462,7 @@ class OnlineRunner:
         if not explicit_depth:
             where = self.seq.root / "depth"
             if frame0 is not None:
-                check_depth_median(frame0, where / f"{frame0.name}.png")
+                check_depth_median(frame0, where / f"{frame0.name}.png")  # (a frame 1-4 when frame 0 is unusable)
             for v in self.fixed_views:
                 check_depth_median(v, self.seq.root / "refs" / "depth" / f"{v.name}.png")
                 check_depth_against_pose(v, self.seq.root / "refs" / "depth" / f"{v.name}.png",
@@ -470,6 +470,19 @@ class OnlineRunner:
         if frame0 is not None and s.start == "model" and not (explicit_depth or s.mesh_scale):
             check_depth_against_model(frame0, self.model, self.seq.root / "depth" / f"{frame0.name}.png",
                                       s.model_path)
+
+    def _first_usable_frame(self, look: int = 5) -> Frame | None:
+        """The first of the first ``look`` frames with a readable image and a usable mask (for the units check)."""
+        from ..units import masked_depth
+
+        for i in range(min(look, self.n_frames)):
+            try:
+                f = self._read(i)
+            except READ_ERRORS:
+                continue  # recorded as failed when it is processed
+            if f.mask is not None and not frame_problem(f) and len(masked_depth(f)) >= 30:
+                return f
+        return None
 
     def _load_start_model(self) -> ObjectMesh:
         from ..units import check_mesh_diameter
@@ -497,17 +510,13 @@ class OnlineRunner:
         if self._resume_state is not None:
             self._restore(self._resume_state)
         else:
-            frame0 = None
-            try:
-                frame0 = self._first_view or scale_depth(_read_frame(self.seq, 0), self._depth_factor)
-            except READ_ERRORS:
-                pass  # frame 0 itself is recorded as failed when it is processed
+            frame0 = self._first_view or self._first_usable_frame()
             if self._initial_model is not None:
                 self.model = self._initial_model
             elif s.start == "model":
                 self.model = self._load_start_model()
             if self.model is not None or s.start != "model":
-                self._check_units(frame0 if frame0 is not None and frame0.mask is not None else None)
+                self._check_units(frame0)
             if self.model is None:
                 tb = time.perf_counter()
                 self.model = self._builder(start.build_views, self._report("initial model"))

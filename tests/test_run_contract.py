@@ -1,0 +1,332 @@
+"""Issue 13: one run loop, one RUN-folder contract, every bad input a clear message.
+
+Table-driven: each case prepares its inputs (a tiny closed-form box sequence, changed where the case
+says), runs the ``uapose`` command line and checks the exit code, the one-line message on stderr (no
+traceback) and that nothing written earlier was lost or left stale. The expectations come from the case
+itself (which file was broken, which frames exist), never from the code's own output.
+
+The sequence: 8 frames of the ray-cast box of ``test_pose_scenes`` (320 x 240) turning 12 degrees per
+frame, masks, ground-truth poses and the box as SEQ/model/; runs use model-based tracking (``--model``,
+no SDF build) with a small hypothesis set, so each run takes about a second.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_pose_scenes import TILTED, box_mesh, make_frame, perturb, pose_at
+
+from uapose.cli import main
+from uapose.core.mesh import ObjectMesh
+from uapose.core.run_folder import read_frames_csv
+from uapose.core.sequence import read_depth, write_K, write_frame
+
+N = 8
+FAST = ["--n-views", "12", "--n-inplane", "6", "--iters-register", "3", "--refine-size", "48", "--track-size", "64",
+        "--score-size", "48", "--max-points", "400", "--quiet"]
+
+
+def _poses(n: int) -> list[np.ndarray]:
+    T = pose_at(TILTED, [0.0, 0.0, 0.5], [0, 0, 0])
+    out = []
+    for _ in range(n):
+        out.append(T)
+        T = perturb(T, np.zeros(3), [0.2, 1.0, 0.1], 12.0, [0.002, -0.001, 0.001])
+    return out
+
+
+def write_box_sequence(root: Path, n: int = N) -> Path:
+    frame = None
+    for i, T in enumerate(_poses(n)):
+        frame = make_frame("box", T, background=0.9)
+        write_frame(root, f"{i:06d}", frame)
+    write_K(root / "cam_K.txt", frame.K)
+    box_mesh().save_ply(root / "model" / "box.ply")
+    return root
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    root = tmp_path_factory.mktemp("contract")
+    seq = write_box_sequence(root / "seq")
+    short = write_box_sequence(root / "short", 4)
+    box_mesh().save_ply(root / "box.ply")
+    m = box_mesh()
+    ObjectMesh(m.vertices * 1000.0, m.faces, m.colors).save_ply(root / "box_mm.ply")  # the same box in millimetres
+    (root / "not_a_mesh.obj").write_text("this is not a mesh\n")
+    return {"root": root, "seq": seq, "short": short, "box": root / "box.ply", "box_mm": root / "box_mm.ply"}
+
+
+@pytest.fixture
+def ws(base, tmp_path):
+    """A writable copy of the sequences for one case."""
+    seq = tmp_path / "seq"
+    shutil.copytree(base["seq"], seq)
+    return {**base, "seq": seq, "tmp": tmp_path}
+
+
+def cli(capsys, *argv) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def run_model(ws, out, *extra, seq=None, capsys=None):
+    return cli(capsys, "run", "--seq", seq or ws["seq"], "--out", out, "--model", ws["box"], *FAST, *extra)
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` with its bytes (to check that nothing was lost or changed)."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+# ------------------------------------------------------------------------------------------ the RUN contract
+
+
+def case_rerun_into_a_used_run(ws, capsys):
+    run = ws["tmp"] / "run"
+    assert run_model(ws, run, capsys=capsys)[0] == 0
+    before = snapshot(run)
+    code, _, err = run_model(ws, run, seq=ws["short"], capsys=capsys)
+    assert code == 2 and "not empty" in one_error_line(err) and "--overwrite" in err and str(run) in err
+    assert snapshot(run) == before  # refused: the first run is untouched
+
+
+def case_overwrite_removes_the_previous_run(ws, capsys):
+    run = ws["tmp"] / "run"
+    assert run_model(ws, run, capsys=capsys)[0] == 0
+    (run / "model" / "rebuild_001_frame000005.ply").write_bytes((run / "model" / "final.ply").read_bytes())
+    (run / "notes.txt").write_text("mine")
+    code, _, _ = run_model(ws, run, "--overwrite", seq=ws["short"], capsys=capsys)
+    assert code == 0
+    # the shorter sequence's 4 frames only: no stale pose of frames 4-7, no stale rebuild; the user's file stays
+    assert sorted(p.name for p in (run / "poses").iterdir()) == [f"{i:06d}.txt" for i in range(4)]
+    assert not (run / "model" / "rebuild_001_frame000005.ply").exists() and (run / "notes.txt").read_text() == "mine"
+    assert json.loads((run / "summary.json").read_text())["seq"] == str(ws["short"])
+    code, out, _ = cli(capsys, "eval", "--seq", ws["short"], "--run", run)
+    assert code == 0 and "complete: yes" in out
+
+
+def case_run_inside_the_sequence(ws, capsys):
+    before = snapshot(ws["seq"])
+    for out in (ws["seq"], ws["seq"] / "results"):
+        code, _, err = run_model(ws, out, capsys=capsys)
+        assert code == 2 and "inside" in one_error_line(err)
+    assert snapshot(ws["seq"]) == before  # SEQ/model/ is still the ground truth
+
+
+def case_run_path_is_a_file(ws, capsys):
+    f = ws["tmp"] / "run.txt"
+    f.write_text("x")
+    code, _, err = run_model(ws, f, capsys=capsys)
+    assert code == 2 and "not a folder" in one_error_line(err) and f.read_text() == "x"
+
+
+def case_overwrite_refuses_a_folder_that_holds_no_run(ws, capsys):
+    d = ws["tmp"] / "docs"
+    (d / "model").mkdir(parents=True)
+    (d / "model" / "precious.ply").write_text("keep")
+    code, _, err = run_model(ws, d, "--overwrite", capsys=capsys)
+    assert code == 2 and "not a RUN folder" in one_error_line(err)
+    assert (d / "model" / "precious.ply").read_text() == "keep"
+
+
+def case_resume_without_a_run(ws, capsys):
+    code, _, err = run_model(ws, ws["tmp"] / "fresh", "--resume", capsys=capsys)
+    assert code == 2 and "nothing to resume" in one_error_line(err)
+
+
+def case_unwritable_run_folder(ws, capsys, monkeypatch):
+    # (as root a chmod'ed folder stays writable, so the OS refusal is simulated)
+    def refuse(self, *a, **k):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "mkdir", refuse)
+    code, _, err = run_model(ws, ws["tmp"] / "ro" / "run", capsys=capsys)
+    assert code == 2 and "ro" in one_error_line(err) and ("permission denied" in err.lower())
+
+
+def case_eval_json_is_a_folder(ws, capsys):
+    run = ws["tmp"] / "run"
+    assert run_model(ws, run, capsys=capsys)[0] == 0
+    code, _, err = cli(capsys, "eval", "--seq", ws["seq"], "--run", run, "--json", ws["tmp"])
+    assert code == 2 and "is a folder" in one_error_line(err)
+
+
+def case_eval_of_another_sequence(ws, capsys):
+    run = ws["tmp"] / "run"
+    assert run_model(ws, run, seq=ws["short"], capsys=capsys)[0] == 0
+    code, _, err = cli(capsys, "eval", "--seq", ws["seq"], "--run", run)
+    assert code == 2 and "another sequence" in one_error_line(err) and "--force" in err
+    code, out, err = cli(capsys, "eval", "--seq", ws["seq"], "--run", run, "--force")
+    assert code == 0 and "another sequence" in err
+    # the 4 frames of the short sequence are the first 4 of the long one: 4 of 8 poses missing
+    assert out.splitlines()[1].split()[:2] == ["8", "4"]
+
+
+def case_interrupted_run_then_resume(ws, capsys, monkeypatch):
+    from uapose.core.pose import PoseEstimator
+
+    full = ws["tmp"] / "full"
+    assert run_model(ws, full, capsys=capsys)[0] == 0
+    real = PoseEstimator.track
+
+    def ctrl_c_at_5(self, frame, prev):
+        if frame.name == "000005":
+            raise KeyboardInterrupt
+        return real(self, frame, prev)
+
+    run = ws["tmp"] / "run"
+    monkeypatch.setattr(PoseEstimator, "track", ctrl_c_at_5)
+    code, _, err = run_model(ws, run, capsys=capsys)
+    assert code == 130 and "--resume" in err
+    s = json.loads((run / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["n_frames"] == 5 and "Ctrl-C" in s["error"]
+    assert (run / "model" / "final.ply").is_file()  # the model is saved
+    assert sorted(p.name for p in (run / "poses").iterdir()) == [f"{i:06d}.txt" for i in range(5)]
+    code, out, err = cli(capsys, "eval", "--seq", ws["seq"], "--run", run)
+    assert code == 0 and "incomplete" in err and "complete: no" in out
+    monkeypatch.setattr(PoseEstimator, "track", real)
+    code, _, err = run_model(ws, run, "--sdf-steps", "7", "--resume", capsys=capsys)
+    assert code == 2 and "other settings" in one_error_line(err) and "model.steps" in err
+    assert run_model(ws, run, "--resume", capsys=capsys)[0] == 0
+    assert [r["frame"] for r in read_frames_csv(run)] == list(range(N))
+    for i in range(N):
+        a, b = np.loadtxt(full / "poses" / f"{i:06d}.txt"), np.loadtxt(run / "poses" / f"{i:06d}.txt")
+        np.testing.assert_allclose(b, a, atol=1e-6, err_msg=f"frame {i}")
+    s = json.loads((run / "summary.json").read_text())
+    assert s["status"] == "done" and s["complete"] and s["resumed_at"] == [5]
+
+
+def case_stop_on_a_bad_frame(ws, capsys):
+    (ws["seq"] / "rgb" / "000003.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    run = ws["tmp"] / "run"
+    code, _, err = run_model(ws, run, "--on-bad-frame", "stop", capsys=capsys)
+    assert code == 2 and "000003" in one_error_line(err) and "unreadable" in err
+    s = json.loads((run / "summary.json").read_text())
+    assert s["status"] == "failed" and s["n_frames"] == 4 and "000003" in s["error"]
+    assert sorted(p.name for p in (run / "poses").iterdir()) == [f"{i:06d}.txt" for i in range(3)]
+    assert (run / "model" / "final.ply").is_file()
+
+
+# ------------------------------------------------------------------------------------------ bad frames
+
+
+def case_bad_frames_are_recorded_and_skipped(ws, capsys):
+    from uapose.core.sequence import read_mask, write_depth, write_mask
+
+    seq = ws["seq"]
+    write_mask(seq / "masks" / "000000.png", np.ones((240, 320), bool))       # a mask over the whole image
+    write_mask(seq / "masks" / "000002.png", np.zeros((240, 320), bool))      # an empty mask
+    d = read_depth(seq / "depth" / "000003.png")
+    d[read_mask(seq / "masks" / "000003.png")] = 0
+    write_depth(seq / "depth" / "000003.png", d)                              # no depth inside the mask
+    (seq / "depth" / "000005.png").write_bytes(b"not a png")                  # a corrupt PNG
+    (seq / "annotated_poses" / "000001.txt").write_text("nan nan nan nan\n" * 4)  # NaN ground truth: run never reads it
+    run = ws["tmp"] / "run"
+    code, _, err = run_model(ws, run, capsys=capsys)
+    assert code == 0 and "4 frames could not be used" in err, err
+    status = [r["status"] for r in read_frames_csv(run)]
+    assert status[0] == "failed:full_mask" and status[2] == "failed:empty_mask"
+    assert status[3] == "failed:no_depth" and status[5] == "failed:unreadable"
+    assert all(not status[i].startswith("failed") for i in (1, 4, 6, 7)), status
+    assert not (run / "poses" / "000000.txt").exists()  # nothing to hold before the first registration
+    assert not (run / "poses" / "000005.txt").exists()  # an unreadable frame has no pose
+    assert json.loads((run / "summary.json").read_text())["n_failed"] == 4
+    code, _, err = cli(capsys, "eval", "--seq", seq, "--run", run)
+    assert code == 2 and "000001.txt" in one_error_line(err) and "non-finite" in err  # eval reads ground truth
+
+
+def case_tiff_depth(ws, capsys):
+    p = ws["seq"] / "depth" / "000002.png"
+    p.rename(p.with_suffix(".tiff"))
+    code, _, err = run_model(ws, ws["tmp"] / "run", capsys=capsys)
+    assert code == 2 and "000002.tiff" in one_error_line(err) and "unsupported depth format" in err
+
+
+# ------------------------------------------------------------------------------------------ units
+
+
+def _rescale_depth(seq: Path, factor: float) -> None:
+    import cv2
+
+    for p in sorted((seq / "depth").glob("*.png")):
+        raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED).astype(np.float64)
+        cv2.imwrite(str(p), np.clip(np.round(raw * factor), 0, 65535).astype(np.uint16))
+
+
+@pytest.mark.parametrize("factor, unit, flag", [(0.1, "centimetres", "--depth-scale 0.01"),
+                                                (0.001, "metres", "--depth-scale 1")])
+def test_depth_in_other_units(ws, capsys, factor, unit, flag):
+    _rescale_depth(ws["seq"], factor)  # mm -> cm, mm -> m, as uint16
+    code, _, err = run_model(ws, ws["tmp"] / "run", capsys=capsys)
+    assert code == 2 and unit in one_error_line(err) and flag in err and "000000.png" in err
+    # the explicit flag wins: the same depth with its unit runs
+    code, _, _ = run_model(ws, ws["tmp"] / "run2", *flag.split(), capsys=capsys)
+    assert code == 0
+
+
+def case_depth_ten_times_too_large(ws, capsys):
+    _rescale_depth(ws["seq"], 10.0)  # 0.1 mm units: 5 m median, plausible alone, 10x the model
+    code, _, err = run_model(ws, ws["tmp"] / "run", capsys=capsys)
+    assert code == 2 and "--depth-scale" in one_error_line(err) and "differ by" in err
+    assert run_model(ws, ws["tmp"] / "run2", "--depth-scale", "0.0001", capsys=capsys)[0] == 0
+
+
+def case_mesh_in_millimetres(ws, capsys):
+    code, _, err = cli(capsys, "run", "--seq", ws["seq"], "--out", ws["tmp"] / "run", "--model", ws["box_mm"], *FAST)
+    assert code == 2 and "millimetres" in one_error_line(err) and "--mesh-scale 0.001" in err
+    code, _, _ = cli(capsys, "run", "--seq", ws["seq"], "--out", ws["tmp"] / "run2", "--model", ws["box_mm"],
+                     "--mesh-scale", "0.001", *FAST)
+    assert code == 0
+
+
+def case_not_a_mesh(ws, capsys):
+    bad = ws["root"] / "not_a_mesh.obj"
+    code, _, err = cli(capsys, "run", "--seq", ws["seq"], "--out", ws["tmp"] / "run", "--model", bad, *FAST)
+    assert code == 2 and "not_a_mesh.obj" in one_error_line(err)
+
+
+# ------------------------------------------------------------------------------------------ other commands
+
+
+def case_synth_bad_inputs(ws, capsys):
+    out = ws["tmp"] / "synth"
+    for argv, words in ((["--mesh", ws["tmp"] / "missing.obj"], ["missing.obj", "not found"]),
+                        (["--mesh", ws["box"], "--frames", "0"], ["--frames"]),
+                        (["--mesh", ws["root"] / "not_a_mesh.obj"], ["not_a_mesh.obj"]),
+                        (["--mesh", ws["box_mm"]], ["millimetres", "--mesh-scale 0.001"])):
+        code, _, err = cli(capsys, "synth", "--out", out, *argv, "--quiet")
+        line = one_error_line(err)
+        assert code == 2 and all(w in line for w in words), (argv, err)
+    assert not out.exists() or not any(out.iterdir())
+
+
+def case_scene_and_bench_errors(ws, capsys):
+    code, _, err = cli(capsys, "scene", "--run", ws["tmp"] / "nope", "--out", ws["tmp"] / "sc")
+    assert code == 2 and "nope" in one_error_line(err)
+    code, _, err = cli(capsys, "bench", "--quick", "--objects", "999_no_such_object", "--out", ws["tmp"] / "b",
+                       "--cache", ws["tmp"] / "cache")
+    assert code == 2 and "999_no_such_object" in one_error_line(err)
+
+
+CASES = [v for k, v in sorted(globals().items()) if k.startswith("case_")]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.__name__[5:] for c in CASES])
+def test_case(case, ws, capsys, monkeypatch):
+    import inspect
+
+    kwargs = {"monkeypatch": monkeypatch} if "monkeypatch" in inspect.signature(case).parameters else {}
+    case(ws, capsys, **kwargs)
