@@ -70,6 +70,42 @@ def test_pool_max():
     assert [e.index for e in pool.entries] == [0, 1, 2]
 
 
+def test_full_pool_replaces_the_most_redundant_view():
+    pool = MemoryPool(t_geo_deg=10, t_conf=0.5, pool_max=3, when_full="replace")
+    def offer(i, deg, iou=0.9):
+        return pool.offer(i, Frame(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32), np.eye(3), None,
+                                   pose_y(deg)), iou)
+    assert [offer(i, d)[0] for i, d in enumerate([0, 20, 32])] == [True, True, True]  # full
+    # 60 deg: entries 20 and 32 are 12 deg apart (the closest pair; the first frame is never replaced);
+    # 60 lies 28 deg from 32 and 60 from 0 (> 12): it replaces 20, the first of the pair
+    assert offer(3, 60) == (True, "replaced")
+    assert [e.index for e in pool.entries] == [0, 2, 3] and pool.n_added == 4 and pool.n_replaced == 1
+    assert offer(4, 65) == (False, "full")                 # within T_geo of the last added: not novel
+    assert offer(5, 90, iou=0.3) == (False, "full")        # not confident
+    # 75: pool {0, 32, 60}, closest pair 32/60 (28 deg): 75 would lie 15 deg from 60 (< 28): no gain
+    assert offer(6, 75) == (False, "full")
+    assert offer(7, 110) == (True, "replaced")             # 50 deg from 60 > 28: replaces 32
+    assert [e.index for e in pool.entries] == [0, 3, 7]
+    keep = MemoryPool(t_geo_deg=10, t_conf=0.5, pool_max=3, when_full="keep")
+    for i, d in enumerate([0, 20, 32, 60, 110]):
+        keep.offer(i, Frame(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32), np.eye(3), None, pose_y(d)), 0.9)
+    assert [e.index for e in keep.entries] == [0, 1, 2]
+
+
+def test_long_sequence_keeps_completing_with_a_full_pool(tmp_path):
+    # 12 frames 12 deg apart, every frame below T_complete: with a pool of 3 that keeps its frames, nothing
+    # new joins after frame 2 and rebuilds stop; replacing keeps new views coming, so rebuilds go on.
+    ious = [0.6] * 12
+    n, last = {}, {}
+    for policy in ("keep", "replace"):
+        runner, builder = _runner(tmp_path, DEGS, ious, OnlineSettings(pool_max=3, pool_full=policy), name=policy)
+        s = runner.run(progress=False)
+        n[policy], last[policy] = s["n_rebuild"], s["rebuilds"][-1]["trigger_frame"]
+    assert n["keep"] == 3 and last["keep"] == 2  # frames 0, 1, 2 fill the pool; then nothing is new
+    # replacing: a newcomer 24+ deg past the pool's closest pair (12 deg) joins every few frames, to the end
+    assert n["replace"] >= 6 and last["replace"] >= 9
+
+
 # ------------------------------------------------------------------------------------ trigger
 
 

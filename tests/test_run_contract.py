@@ -330,3 +330,100 @@ def test_case(case, ws, capsys, monkeypatch):
 
     kwargs = {"monkeypatch": monkeypatch} if "monkeypatch" in inspect.signature(case).parameters else {}
     case(ws, capsys, **kwargs)
+
+
+# ------------------------------------------------------------------------------------------ resume with the full loop
+
+
+class _DeterministicBuilder:
+    """A stand-in SDF build: the box, with the vertices on the side no view has seen marked unseen.
+
+    A vertex counts as seen when its outward direction faces some view's camera, so the model after a
+    rebuild depends on exactly which frames (and poses) the rebuild got. ``interrupt_on`` raises
+    KeyboardInterrupt in that call (a Ctrl-C in the middle of a rebuild)."""
+
+    def __init__(self, interrupt_on: int | None = None):
+        self.calls = 0
+        self.interrupt_on = interrupt_on
+
+    def __call__(self, views, progress=None):
+        self.calls += 1
+        if self.calls == self.interrupt_on:
+            raise KeyboardInterrupt
+        m = box_mesh()
+        v = m.vertices.astype(np.float64)
+        n = v / np.linalg.norm(v, axis=1, keepdims=True)
+        seen = np.zeros(len(v), bool)
+        for f in views:
+            cam = -f.pose[:3, :3].T @ f.pose[:3, 3]  # camera centre in the object frame
+            seen |= ((cam - v) * n).sum(1) > 0
+        return ObjectMesh(m.vertices, m.faces, m.colors, (~seen).astype(np.float32))
+
+
+def _partial_box(path: Path) -> Path:
+    m = box_mesh()
+    ObjectMesh(m.vertices, m.faces, m.colors, (m.vertices[:, 0] > -0.01).astype(np.float32)).save_ply(path)
+    return path
+
+
+def test_resume_after_ctrl_c_in_a_rebuild_gives_the_uninterrupted_poses(base, tmp_path):
+    from uapose.core.online import OnlineRunner
+    from uapose.core.online.settings import OnlineSettings, RunSettings
+    from uapose.core.pose import PoseSettings
+
+    model = _partial_box(tmp_path / "partial.ply")
+    pose = PoseSettings(n_views=12, n_inplane=6, iters_register=3, refine_size=48, track_size=64, score_size=48,
+                        max_points=400)
+    settings = RunSettings(OnlineSettings(start="model", model_path=str(model), t_complete=0.9, k_views=3,
+                                          pool_max=3), pose, None)
+
+    def runner(run, builder, existing="refuse"):
+        return OnlineRunner(base["seq"], run, settings, builder=builder, existing=existing)
+
+    full = runner(tmp_path / "full", _DeterministicBuilder()).run(progress=False)
+    assert full["n_rebuild"] >= 2 and full["pool_replaced"] >= 1  # rebuilds, and a full pool that kept changing
+    second = full["rebuilds"][1]["trigger_frame"]
+    cut = runner(tmp_path / "run", _DeterministicBuilder(interrupt_on=2))
+    with pytest.raises(KeyboardInterrupt):
+        cut.run(progress=False)
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["n_frames"] == second  # stopped in the frame of the 2nd rebuild
+    assert (tmp_path / "run" / "model" / "final.ply").is_file()
+    done = runner(tmp_path / "run", _DeterministicBuilder(), existing="resume").run(progress=False)
+    assert done["status"] == "done" and done["n_rebuild"] == full["n_rebuild"] and done["pool"] == full["pool"]
+    assert [b["trigger_frame"] for b in done["rebuilds"]] == [b["trigger_frame"] for b in full["rebuilds"]]
+    for i in range(N):
+        a = np.loadtxt(tmp_path / "full" / "poses" / f"{i:06d}.txt")
+        b = np.loadtxt(tmp_path / "run" / "poses" / f"{i:06d}.txt")
+        np.testing.assert_allclose(b, a, atol=1e-6, err_msg=f"frame {i}")
+    rows_a, rows_b = read_frames_csv(tmp_path / "full"), read_frames_csv(tmp_path / "run")
+    assert [(r["frame"], r["status"], r["in_pool"], r["rebuilt"]) for r in rows_b] == \
+        [(r["frame"], r["status"], r["in_pool"], r["rebuilt"]) for r in rows_a]
+    assert sorted(p.name for p in (tmp_path / "run" / "model").iterdir()) == \
+        sorted(p.name for p in (tmp_path / "full" / "model").iterdir())
+
+
+# ------------------------------------------------------------------------------------------ units, one by one
+
+
+def test_reference_depth_against_its_pose():
+    from uapose.core.units import UnitsError, check_depth_against_pose
+
+    T = pose_at(TILTED, [0.0, 0.0, 0.5], [0, 0, 0])
+    f = make_frame("box", T)
+    check_depth_against_pose(f, "d.png", "p.txt")  # consistent: fine
+    f.depth = f.depth * 10  # 0.1 mm units read as millimetres: 5 m, plausible alone
+    with pytest.raises(UnitsError, match=r"0\.1 mm units; pass --depth-scale 0\.0001"):
+        check_depth_against_pose(f, "d.png", "p.txt")
+
+
+def test_mesh_diameter_limits():
+    from uapose.core.units import UnitsError, check_mesh_diameter
+
+    m = box_mesh()  # 0.2 m diagonal
+    check_mesh_diameter(m, "box.ply")
+    for factor, unit in ((1000.0, "millimetres"), (100.0, "centimetres")):
+        with pytest.raises(UnitsError, match=unit):
+            check_mesh_diameter(ObjectMesh(m.vertices * factor, m.faces), "box.ply")
+    with pytest.raises(UnitsError, match="implausible"):
+        check_mesh_diameter(ObjectMesh(m.vertices * 0.01, m.faces), "box.ply")  # 2 mm
