@@ -83,5 +83,5 @@ def test_first_frame_alignment_used_for_first_frame_runs(seq_dir, tmp_path):
 
 
 def test_missing_run_folder_is_a_clear_error(seq_dir, tmp_path, capsys):
-    assert main(["eval", "--seq", str(seq_dir), "--run", str(tmp_path / "nope")]) == 1
-    assert "poses: missing" in capsys.readouterr().out
+    assert main(["eval", "--seq", str(seq_dir), "--run", str(tmp_path / "nope")]) == 2
+    assert "nope: not a RUN folder" in capsys.readouterr().err

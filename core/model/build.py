@@ -129,7 +129,8 @@ def make_network(settings: ModelSettings) -> SDFNetwork:
 
 def build_model(views: list, settings: ModelSettings | None = None, weights: list[float] | None = None,
                 progress: Callable[[str], None] | None = None, rasterizer=None,
-                uncertainty_views: list | None = None) -> HybridModel:
+                uncertainty_views: list | None = None,
+                on_stage: Callable[[str, float], None] | None = None) -> HybridModel:
     """Train the SDF on ``views``, extract the closed coloured mesh, label seen / unseen vertices.
 
     Args:
@@ -138,7 +139,10 @@ def build_model(views: list, settings: ModelSettings | None = None, weights: lis
             the frame of these poses, in metres.
         settings: :class:`ModelSettings` (paper defaults).
         weights: optional per-view loss weight (e.g. lower for augmented views).
-        progress: called with one line of text per stage / logged training step.
+        progress: called with one line of text per stage / logged training step (for a log).
+        on_stage: called as ``on_stage(stage, fraction)`` with stage "normalise" (0), "sdf" (the
+            fraction of training steps done), "marching_cubes" (0.95), "uncertainty" (1): structured
+            progress for a progress bar (the online loop uses it; no log text to parse).
         rasterizer: for the uncertainty; default ``core.raster.get_rasterizer()``.
         uncertainty_views: the views whose visibility marks vertices seen (default: ``views``);
             e.g. only the real frames when augmented views of a generated mesh also supervise.
@@ -150,14 +154,16 @@ def build_model(views: list, settings: ModelSettings | None = None, weights: lis
         torch.set_num_threads(settings.threads)
         numba.set_num_threads(min(settings.threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        return _build(views, settings, weights, progress, rasterizer, uncertainty_views)
+        return _build(views, settings, weights, progress, rasterizer, uncertainty_views, on_stage)
     finally:
         torch.set_num_threads(previous[0])
         numba.set_num_threads(previous[1])
 
 
-def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncertainty_views) -> HybridModel:
+def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncertainty_views,
+           on_stage=None) -> HybridModel:
     say = progress or (lambda msg: None)
+    stage = on_stage or (lambda name, fraction: None)
     stats: dict = {"n_views": len(views)}
     t0 = time.perf_counter()
     c0 = time.process_time()  # CPU seconds: on a machine shared with other work, wall time overstates
@@ -169,6 +175,7 @@ def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncert
     stats["n_background_pixels"] = int(len(bank.bg_view))
     say(f"normalised: cube half side {norm.half_size_m * 100:.1f} cm, "
         f"{len(bank.fg_view)} object / {len(bank.bg_view)} background pixels")
+    stage("normalise", 0.0)
 
     t = time.perf_counter()
     net = make_network(settings)
@@ -178,6 +185,7 @@ def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncert
         say(f"sdf step {step + 1}/{total}: loss {rec['loss']:.4f} surface rmse {rec['surface_rmse_mm']:.2f} mm "
             f"colour {rec['color']:.3f} empty {rec['empty']:.4f} eikonal {rec['eikonal']:.4f} "
             f"({rec['elapsed_s']:.1f} s)")
+        stage("sdf", (step + 1) / max(1, total))
 
     train_stats = train_sdf(net, bank, norm, settings, gen, on_step)
     stats["sdf_s"] = time.perf_counter() - t
@@ -189,6 +197,7 @@ def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncert
     vertices, faces = marching_cubes(volume, norm)
     stats["mc_s"] = time.perf_counter() - t
     say(f"marching cubes: {len(vertices)} vertices, {len(faces)} faces ({stats['mc_s']:.1f} s)")
+    stage("marching_cubes", 0.95)
 
     t = time.perf_counter()
     colors = vertex_colors(net, norm, vertices, faces)
@@ -205,6 +214,7 @@ def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncert
     stats["total_s"] = time.perf_counter() - t0
     stats["cpu_s"] = time.process_time() - c0
     say(f"uncertainty: {100 * mesh.seen_fraction:.0f}% of vertices seen; total {stats['total_s']:.1f} s")
+    stage("uncertainty", 1.0)
 
     w = weights if weights is not None else [1.0] * len(views)
     info = [{"name": v.name, "K": np.asarray(v.K).tolist(), "pose": np.asarray(v.pose).tolist(),

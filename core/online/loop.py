@@ -270,27 +270,19 @@ def frame_problem(frame: Frame) -> str:
 
 
 def model_builder(model_settings) -> Builder:
-    """The default :data:`Builder`: ``core.model.build_model`` with ``model_settings``, returning its mesh."""
-    import re
+    """The default :data:`Builder`: ``core.model.build_model`` with ``model_settings``, returning its mesh.
 
-    step_re = re.compile(r"sdf step (\d+)/(\d+)")
+    ``progress(fraction)`` gets the build's structured progress (``build_model(on_stage=...)``).
+    """
 
     def build(views: list, progress: Callable[[float], None] | None = None) -> ObjectMesh:
         from ..model.build import build_model
 
-        def report(message: str) -> None:
-            # build_model reports one line per stage / logged step; pass the training fraction on.
-            if progress is None:
-                return
-            m = step_re.search(str(message))
-            if m:
-                progress(int(m.group(1)) / max(1, int(m.group(2))))
-            elif str(message).startswith("marching cubes"):
-                progress(0.95)
-            else:
-                progress(0.0 if str(message).startswith("normalised") else 1.0)
+        def stage(name: str, fraction: float) -> None:
+            if progress is not None:
+                progress(fraction)
 
-        return build_model(views, model_settings, progress=report).mesh
+        return build_model(views, model_settings, on_stage=stage).mesh
 
     return build
 
