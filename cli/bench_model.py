@@ -32,8 +32,9 @@ import numpy as np
 
 from ._settings import add_dataclass_arguments, dataclass_from_args
 
-_REPO = Path(__file__).resolve().parents[1]
-_YCB = _REPO.parent / "shared" / "assets" / "ycb"
+from ..core.assets import ycb_dir
+
+_YCB = ycb_dir()
 DEFAULT_OBJECTS = ("006_mustard_bottle", "003_cracker_box")
 N_SURFACE = 30000
 VISIBLE_TOL_M = 0.003

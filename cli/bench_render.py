@@ -18,9 +18,10 @@ from pathlib import Path
 
 from ._settings import add_dataclass_arguments, dataclass_from_args
 
-_REPO = Path(__file__).resolve().parents[1]
-_SHARED_MUSTARD = _REPO.parent / "shared" / "assets" / "ycb" / "006_mustard_bottle" / "006_mustard_bottle.obj"
-_BUNDLED_MUSTARD = _REPO / "assets" / "006_mustard_bottle" / "006_mustard_bottle.obj"
+from ..core.assets import demo_mesh, ycb_dir
+
+_SHARED_MUSTARD = ycb_dir() / "006_mustard_bottle" / "006_mustard_bottle.obj"
+_BUNDLED_MUSTARD = demo_mesh()
 
 
 @dataclass

@@ -18,9 +18,14 @@ def shared_dir() -> Path:
     return Path(os.environ.get("UAPOSE_SHARED", REPO_ROOT.parent / "shared"))
 
 
+def ycb_dir() -> Path:
+    """The shared YCB scans (``<shared>/assets/ycb``; one folder per object)."""
+    return shared_dir() / "assets" / "ycb"
+
+
 def ycb_mesh(name: str) -> Path:
     """Path of a shared YCB scan's OBJ, e.g. ``ycb_mesh("006_mustard_bottle")``; clear error if absent."""
-    path = shared_dir() / "assets" / "ycb" / name / f"{name}.obj"
+    path = ycb_dir() / name / f"{name}.obj"
     if not path.is_file():
         raise FileNotFoundError(
             f"YCB scan {name!r} not found at {path} (set UAPOSE_SHARED to the folder holding assets/ycb)")

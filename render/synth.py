@@ -34,9 +34,10 @@ from .passes import render_passes
 from .props import gripper, hand, table
 from .scene import RenderScene
 
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_MESH = PACKAGE_ROOT / "assets" / "006_mustard_bottle" / "006_mustard_bottle.obj"
-SHARED_YCB = PACKAGE_ROOT.parent / "shared" / "assets" / "ycb"
+from ..core.assets import REPO_ROOT as PACKAGE_ROOT, demo_mesh, ycb_dir
+
+DEFAULT_MESH = demo_mesh()
+SHARED_YCB = ycb_dir()
 
 ID_OBJECT, ID_TABLE, ID_OCCLUDER, ID_DISTRACTOR0 = 1, 2, 3, 4
 
