@@ -57,11 +57,13 @@ def settings_from_args(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     import sys
 
+    from ..core.datasets import open_sequence
     from ..core.online import OnlineRunner
 
     settings = settings_from_args(args)
     existing = "overwrite" if args.overwrite else "resume" if args.resume else "refuse"
-    runner = OnlineRunner(args.seq, args.out, settings, existing=existing)
+    seq = open_sequence(args.seq)  # (multi-object formats: --object / --format go here)
+    runner = OnlineRunner(seq, args.out, settings, existing=existing)
     try:
         summary = runner.run(progress=not args.quiet)
     except KeyboardInterrupt:

@@ -17,8 +17,11 @@ N_CD_POINTS = 20000
 def _load_trimesh(path: Path):
     import trimesh
 
-    mesh = trimesh.load(path, process=False, force="mesh")
-    if len(mesh.faces) == 0:
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except (ValueError, KeyError, IndexError, AttributeError, TypeError, OSError) as e:
+        raise SequenceError(f"{path}: cannot read a triangle mesh ({type(e).__name__}: {e})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise SequenceError(f"{path}: no triangles")
     return mesh
 
