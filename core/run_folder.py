@@ -74,7 +74,7 @@ def claim_run_dir(run: str | Path, seq_root: str | Path | None, existing: str = 
         _check_writable(run)
         return "new"
     summary = read_summary(run) if (run / "summary.json").is_file() else {}
-    nothing_done = (summary.get("status") in ("created", "running", "failed", "interrupted")
+    nothing_done = (summary.get("status") in ("created", "failed", "interrupted")  # not "running": maybe another process
                     and not summary.get("n_frames") and not any((run / "poses").glob("*.txt")))
     if existing == "refuse" and nothing_done and set(entries) <= set(RUN_ENTRIES):
         existing = "overwrite"  # a run that stopped before its first frame: nothing to lose

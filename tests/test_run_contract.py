@@ -272,8 +272,8 @@ def test_depth_in_other_units(ws, capsys, factor, unit, flag):
     _rescale_depth(ws["seq"], factor)  # mm -> cm, mm -> m, as uint16
     code, _, err = run_model(ws, ws["tmp"] / "run", capsys=capsys)
     assert code == 2 and unit in one_error_line(err) and flag in err and "000000.png" in err
-    # the explicit flag wins: the same depth with its unit runs
-    code, _, _ = run_model(ws, ws["tmp"] / "run2", *flag.split(), capsys=capsys)
+    # the explicit flag wins: the same depth with its unit runs (into the same RUN: the refused run did no frame)
+    code, _, _ = run_model(ws, ws["tmp"] / "run", *flag.split(), capsys=capsys)
     assert code == 0
 
 
@@ -287,9 +287,11 @@ def case_depth_ten_times_too_large(ws, capsys):
 def case_mesh_in_millimetres(ws, capsys):
     code, _, err = cli(capsys, "run", "--seq", ws["seq"], "--out", ws["tmp"] / "run", "--model", ws["box_mm"], *FAST)
     assert code == 2 and "millimetres" in one_error_line(err) and "--mesh-scale 0.001" in err
-    code, _, _ = cli(capsys, "run", "--seq", ws["seq"], "--out", ws["tmp"] / "run2", "--model", ws["box_mm"],
+    s = json.loads((ws["tmp"] / "run" / "summary.json").read_text())
+    assert s["status"] == "failed" and s["n_frames"] == 0 and "millimetres" in s["error"]  # the summary says why
+    code, _, _ = cli(capsys, "run", "--seq", ws["seq"], "--out", ws["tmp"] / "run", "--model", ws["box_mm"],
                      "--mesh-scale", "0.001", *FAST)
-    assert code == 0
+    assert code == 0  # a run that stopped before its first frame left nothing to lose: no --overwrite needed
 
 
 def case_not_a_mesh(ws, capsys):
