@@ -300,6 +300,21 @@ def case_not_a_mesh(ws, capsys):
     assert code == 2 and "not_a_mesh.obj" in one_error_line(err)
 
 
+def case_already_handled_sequence_errors(ws, capsys):
+    # (these were clear before issue 13; now they also go to stderr with exit 2)
+    seq = ws["seq"]
+    code, _, err = run_model(ws, ws["tmp"] / "r1", seq=ws["tmp"] / "nope", capsys=capsys)
+    assert code == 2 and "nope: not a folder" in one_error_line(err)
+    code, _, err = cli(capsys, "run", "--seq", seq, "--out", ws["tmp"] / "r2", *FAST)  # start refs without refs/
+    assert code == 2 and "refs: missing" in one_error_line(err)
+    (seq / "masks" / "000000.png").unlink()
+    code, _, err = run_model(ws, ws["tmp"] / "r3", capsys=capsys)
+    assert code == 2 and "000000.png: missing" in one_error_line(err) and "first frame" in err
+    (seq / "cam_K.txt").unlink()
+    code, _, err = run_model(ws, ws["tmp"] / "r4", capsys=capsys)
+    assert code == 2 and "cam_K.txt: missing" in one_error_line(err)
+
+
 # ------------------------------------------------------------------------------------------ other commands
 
 
