@@ -117,7 +117,9 @@ def object_extent(frame) -> float:
     return float(np.linalg.norm(hi - lo))
 
 
-def check_depth_against_model(frame, mesh, depth_path: str | Path, mesh_path: str | Path) -> None:
+def check_depth_against_model(frame, mesh, depth_path: str | Path, mesh_path: str | Path,
+                              hint: str = "pass --mesh-scale (metres per mesh unit) or --depth-scale (metres per depth unit)",
+                              ) -> None:
     """The object's extent in frame 0 against the model's diameter (within 3x; a partial view is smaller)."""
     ext = object_extent(frame)
     diam = mesh_diameter(mesh.vertices)
@@ -128,4 +130,4 @@ def check_depth_against_model(frame, mesh, depth_path: str | Path, mesh_path: st
         return
     raise UnitsError(f"{mesh_path}: the model's diameter {diam:.3g} m and the object's extent {ext:.3g} m in "
                      f"{depth_path} differ by {max(ratio, 1 / ratio):.3g}x: the mesh or the depth is in another unit; "
-                     "pass --mesh-scale (metres per mesh unit) or --depth-scale (metres per depth unit)")
+                     f"{hint}")

@@ -444,3 +444,21 @@ def test_mesh_diameter_limits():
             check_mesh_diameter(ObjectMesh(m.vertices * factor, m.faces), "box.ply")
     with pytest.raises(UnitsError, match="implausible"):
         check_mesh_diameter(ObjectMesh(m.vertices * 0.01, m.faces), "box.ply")  # 2 mm
+
+
+def test_refs_start_with_test_depth_in_another_unit(ws):
+    from uapose.core.online import OnlineRunner, OnlineSettings
+    from uapose.core.units import UnitsError
+
+    seq = ws["seq"]
+    for i, T in enumerate(_poses(2)):  # references in millimetres, as SPEC says
+        write_frame(seq / "refs", f"{i:06d}", make_frame("box", T, background=0.9), pose_dir="poses")
+    write_K(seq / "refs" / "cam_K.txt", make_frame("box", _poses(1)[0]).K)
+    _rescale_depth(seq, 10.0)  # ... but the test frames in 0.1 mm units
+    for p in (seq / "refs" / "depth").glob("*.png"):  # (_rescale_depth only touched SEQ/depth)
+        assert read_depth(p).max() < 1.0
+    runner = OnlineRunner(seq, ws["tmp"] / "run", OnlineSettings(), builder=lambda views, progress=None: box_mesh())
+    with pytest.raises(UnitsError, match="another unit than refs/depth"):
+        runner.run(progress=False)
+    s = json.loads((ws["tmp"] / "run" / "summary.json").read_text())
+    assert s["status"] == "failed" and "UnitsError" in s["error"]

@@ -513,6 +513,13 @@ class OnlineRunner:
                 tb = time.perf_counter()
                 self.model = self._builder(start.build_views, self._report("initial model"))
                 self.timings["initial_build_s"] = time.perf_counter() - tb
+            if s.start == "refs" and frame0 is not None and not s.depth_scale:
+                # the references' depth agreed with their poses; the test frames' depth must agree with both
+                from ..units import check_depth_against_model
+
+                check_depth_against_model(frame0, self.model, self.seq.root / "depth" / f"{frame0.name}.png",
+                                          f"{self.seq.root / 'refs'} (the model built from the references)",
+                                          "the test frames' depth is in another unit than refs/depth; convert one of them")
             self.model.save_ply(self.run_dir / "model" / "initial.ply")
             self.estimator = self._estimator_factory(self.model, self.pose_settings)
             self._csv = FramesCsvWriter(self.run_dir / "frames.csv", CSV_COLUMNS)
