@@ -32,8 +32,9 @@ import numpy as np
 
 from ._settings import add_dataclass_arguments, dataclass_from_args
 
-_REPO = Path(__file__).resolve().parents[1]
-_YCB = _REPO.parent / "shared" / "assets" / "ycb"
+from ..core.assets import ycb_dir
+
+_YCB = ycb_dir()
 DEFAULT_OBJECTS = ("006_mustard_bottle", "003_cracker_box")
 N_SURFACE = 30000
 VISIBLE_TOL_M = 0.003
@@ -63,7 +64,9 @@ def _mesh_path(name: str) -> Path:
         return p
     cand = _YCB / name / f"{name}.obj"
     if not cand.is_file():
-        raise SystemExit(f"bench-model: no mesh file {name!r} and no {cand}")
+        from ..core.errors import UserError
+
+        raise UserError(f"no mesh file {name!r} and no {cand}")
     return cand
 
 

@@ -100,7 +100,7 @@ def _case(seq, run_dir: Path, online, pose_settings, model_settings) -> dict:
     from ..core.evaluation import evaluate_run
     from ..core.online import OnlineRunner
 
-    runner = OnlineRunner(seq, run_dir, online, pose_settings, model_settings)
+    runner = OnlineRunner(seq, run_dir, online, pose_settings, model_settings, existing="overwrite")
     summary = runner.run(progress=False)
     r = evaluate_run(seq, run_dir)
     t = summary.get("timings", {})
@@ -121,13 +121,13 @@ def run(args: argparse.Namespace) -> int:
     from ..core.sequence import SequenceError
     from ._settings import dataclass_from_args
 
+    from ..core.errors import UserError
+
     if not args.data.is_dir():
-        print(f"uapose bench-real: {args.data}: not a folder")
-        return 2
+        raise UserError(f"--data: {args.data} is not a folder")
     all_scenes = scenes(args.data)
     if not all_scenes:
-        print(f"uapose bench-real: {args.data}: no YCB-Video scene folders in it")
-        return 2
+        raise UserError(f"--data: {args.data} holds no YCB-Video scene folders (NNNNNN-meta.mat files)")
     pose_settings = dataclass_from_args(PoseSettings, args)
     model_settings = dataclass_from_args(ModelSettings, args, prefix="sdf-")
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="uapose_bench_real_"))
@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
                     seq = YcbvSequence(scene, obj)
                     run_dir = out / scene.name / obj / case
                     if case == "model_based":
-                        online = OnlineSettings(start="model", model_path=str(model_path), no_completion=True)
+                        online = OnlineSettings(start="model", model_path=str(model_path), track_only=True)
                         refs = "none"
                     else:
                         seq.refs, refs = choose_refs(scene, [s for s in all_scenes if s != scene], obj, center,

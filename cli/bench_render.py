@@ -18,9 +18,10 @@ from pathlib import Path
 
 from ._settings import add_dataclass_arguments, dataclass_from_args
 
-_REPO = Path(__file__).resolve().parents[1]
-_SHARED_MUSTARD = _REPO.parent / "shared" / "assets" / "ycb" / "006_mustard_bottle" / "006_mustard_bottle.obj"
-_BUNDLED_MUSTARD = _REPO / "assets" / "006_mustard_bottle" / "006_mustard_bottle.obj"
+from ..core.assets import demo_mesh, ycb_dir
+
+_SHARED_MUSTARD = ycb_dir() / "006_mustard_bottle" / "006_mustard_bottle.obj"
+_BUNDLED_MUSTARD = demo_mesh()
 
 
 @dataclass
@@ -92,11 +93,7 @@ def run(args: argparse.Namespace) -> int:
 
     s = dataclass_from_args(BenchRenderSettings, args)
     path = Path(s.mesh) if s.mesh else (_SHARED_MUSTARD if _SHARED_MUSTARD.is_file() else _BUNDLED_MUSTARD)
-    try:
-        mesh = load_mesh(path)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"uapose bench-render: {e}")
-        return 1
+    mesh = load_mesh(path)  # a bad file: one line on stderr, exit 2 (cli.main)
     rng = np.random.default_rng(s.seed)
     # a partial model: the half of the surface with x above the centre is "unseen"
     mesh.uncertainty = (mesh.vertices[:, 0] > mesh.center[0]).astype(np.float32)

@@ -17,18 +17,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
+    from ..core.datasets.ycbv import YCBV_CLASSES, class_id, ycbv_model
+    from ..core.errors import UserError
 
-    from ..core.datasets.ycbv import class_id, YCBV_CLASSES, ycbv_model
-    from ..core.sequence import SequenceError
-
-    try:
-        name = YCBV_CLASSES[class_id(args.object) - 1]
-        if args.out.is_dir():
-            raise SequenceError(f"--out: {args.out} is a folder; give a .ply file name")
-        path = ycbv_model(name, args.out)
-    except (SequenceError, FileNotFoundError) as e:
-        print(f"uapose ycbv-model: {e}", file=sys.stderr)
-        return 2
+    name = YCBV_CLASSES[class_id(args.object) - 1]
+    if args.out.is_dir():
+        raise UserError(f"--out: {args.out} is a folder; give a .ply file name")
+    path = ycbv_model(name, args.out)  # a missing scan: FileNotFoundError, reported by the CLI in one line
     print(f"uapose ycbv-model: wrote {path} ({name} in the YCB-Video frame)")
     return 0

@@ -70,6 +70,42 @@ def test_pool_max():
     assert [e.index for e in pool.entries] == [0, 1, 2]
 
 
+def test_full_pool_replaces_the_most_redundant_view():
+    pool = MemoryPool(t_geo_deg=10, t_conf=0.5, pool_max=3, when_full="replace")
+    def offer(i, deg, iou=0.9):
+        return pool.offer(i, Frame(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32), np.eye(3), None,
+                                   pose_y(deg)), iou)
+    assert [offer(i, d)[0] for i, d in enumerate([0, 20, 32])] == [True, True, True]  # full
+    # 60 deg: entries 20 and 32 are 12 deg apart (the closest pair; the first frame is never replaced);
+    # 60 lies 28 deg from 32 and 60 from 0 (> 12): it replaces 20, the first of the pair
+    assert offer(3, 60) == (True, "replaced")
+    assert [e.index for e in pool.entries] == [0, 2, 3] and pool.n_added == 4 and pool.n_replaced == 1
+    assert offer(4, 65) == (False, "full")                 # within T_geo of the last added: not novel
+    assert offer(5, 90, iou=0.3) == (False, "full")        # not confident
+    # 75: pool {0, 32, 60}, closest pair 32/60 (28 deg): 75 would lie 15 deg from 60 (< 28): no gain
+    assert offer(6, 75) == (False, "full")
+    assert offer(7, 110) == (True, "replaced")             # 50 deg from 60 > 28: replaces 32
+    assert [e.index for e in pool.entries] == [0, 3, 7]
+    keep = MemoryPool(t_geo_deg=10, t_conf=0.5, pool_max=3, when_full="keep")
+    for i, d in enumerate([0, 20, 32, 60, 110]):
+        keep.offer(i, Frame(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32), np.eye(3), None, pose_y(d)), 0.9)
+    assert [e.index for e in keep.entries] == [0, 1, 2]
+
+
+def test_long_sequence_keeps_completing_with_a_full_pool(tmp_path):
+    # 12 frames 12 deg apart, every frame below T_complete: with a pool of 3 that keeps its frames, nothing
+    # new joins after frame 2 and rebuilds stop; replacing keeps new views coming, so rebuilds go on.
+    ious = [0.6] * 12
+    n, last = {}, {}
+    for policy in ("keep", "replace"):
+        runner, builder = _runner(tmp_path, DEGS, ious, OnlineSettings(pool_max=3, pool_full=policy), name=policy)
+        s = runner.run(progress=False)
+        n[policy], last[policy] = s["n_rebuild"], s["rebuilds"][-1]["trigger_frame"]
+    assert n["keep"] == 3 and last["keep"] == 2  # frames 0, 1, 2 fill the pool; then nothing is new
+    # replacing: a newcomer 24+ deg past the pool's closest pair (12 deg) joins every few frames, to the end
+    assert n["replace"] >= 6 and last["replace"] >= 9
+
+
 # ------------------------------------------------------------------------------------ trigger
 
 
@@ -189,12 +225,14 @@ def _tiny_sequence(root, degs, with_refs=True):
 
 
 class ScriptedEstimator:
-    """Returns the ground-truth pose and a scripted seen IoU per frame (by frame name)."""
+    """Returns the scripted pose (the sequence's true rotation; the runner never reads ground truth) and a
+    scripted seen IoU per frame (by frame name)."""
 
     instances: list = []
 
-    def __init__(self, mesh, pose_settings, ious):
+    def __init__(self, mesh, pose_settings, ious, degs=None):
         self.mesh, self.pose_settings, self.ious = mesh, pose_settings, ious
+        self.degs = degs if degs is not None else DEGS
         self.calls: list = []
         self.models = [mesh]
         ScriptedEstimator.instances.append(self)
@@ -202,7 +240,8 @@ class ScriptedEstimator:
     def _result(self, frame):
         from types import SimpleNamespace
 
-        return SimpleNamespace(pose=frame.pose.copy(), score=1.0, seen_iou=self.ious[int(frame.name)],
+        assert frame.pose is None  # ground truth is for eval only
+        return SimpleNamespace(pose=pose_y(self.degs[int(frame.name)]), score=1.0, seen_iou=self.ious[int(frame.name)],
                                uncertainty_rate=0.1, low_confidence=False, status="ok")
 
     def register(self, frame):
@@ -238,7 +277,7 @@ def _runner(tmp_path, degs, ious, settings, builder=None, name="run", **kw):
     builder = builder or RecordingBuilder()
     runner = OnlineRunner(seq, tmp_path / name, settings,
                           pose_settings=__import__("uapose.core.pose.settings", fromlist=["PoseSettings"]).PoseSettings(),
-                          builder=builder, estimator_factory=lambda m, ps: ScriptedEstimator(m, ps, ious), **kw)
+                          builder=builder, estimator_factory=lambda m, ps: ScriptedEstimator(m, ps, ious, degs), **kw)
     return runner, builder
 
 
@@ -265,9 +304,9 @@ def test_results_written_frame_by_frame(tmp_path):
     assert (tmp_path / "run" / "summary.json").is_file()  # written at the start already
     assert not (tmp_path / "run" / "model" / "final.ply").exists()
     summary = runner.close()  # a cancel after 3 frames
-    assert summary["status"] == "cancelled" and summary["n_frames"] == 3
+    assert summary["status"] == "interrupted" and summary["n_frames"] == 3 and not summary["complete"]
     assert (tmp_path / "run" / "model" / "final.ply").is_file()
-    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "cancelled"
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "interrupted"
     runner.close()  # twice is fine
     with pytest.raises(RuntimeError):
         runner.step()
@@ -370,4 +409,4 @@ def test_close_cancels_background_rebuild(tmp_path):
     t = time.perf_counter()
     s = runner.close()
     assert time.perf_counter() - t < 2.5  # stopped at its next progress report, not after 5 s
-    assert s["status"] == "cancelled" and s["n_rebuild"] == 0
+    assert s["status"] == "interrupted" and s["n_rebuild"] == 0

@@ -234,7 +234,8 @@ class ResultsScene:
         self.scene = scene
         self.run_dir = Path(run_dir) if run_dir else None
         # A dataset scene shows several objects: follow the one the run followed (RUN/summary.json).
-        obj = read_summary(self.run_dir).get("object") if self.run_dir else None
+        summary = read_summary(self.run_dir) if self.run_dir else {}
+        obj = summary.get("seq_object") or summary.get("object")
         self.seq = open_sequence(sequence_dir, object=obj)
         self.camera = None
         self.estimate = None

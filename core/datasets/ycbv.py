@@ -162,6 +162,10 @@ class YcbvSequence:
         return T
 
     def __getitem__(self, i: int) -> Frame:
+        return self.frame(i)
+
+    def frame(self, i: int, with_pose: bool = True) -> Frame:
+        """Frame ``i``; ``with_pose=False`` leaves the ground-truth pose unread (``run`` never needs it)."""
         import cv2
 
         if not -len(self) <= i < len(self):
@@ -185,7 +189,8 @@ class YcbvSequence:
             if label is None or label.shape[:2] != depth.shape:
                 raise SequenceError(f"{label_path}: not a label image of the frame's size")
             mask = (label if label.ndim == 2 else label[..., 0]) == self.class_id
-        return Frame(rgb=rgb, depth=depth, K=meta["K"].copy(), mask=mask, pose=self._pose(meta, name), name=name)
+        pose = self._pose(meta, name) if with_pose else None
+        return Frame(rgb=rgb, depth=depth, K=meta["K"].copy(), mask=mask, pose=pose, name=name)
 
     def __iter__(self):
         for i in range(len(self)):
