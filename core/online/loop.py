@@ -52,7 +52,7 @@ CSV_COLUMNS = FRAME_COLUMNS + ("name", "pose_ms", "rebuild_ms", "triggered", "po
 ``status``: ``ok``, ``low_confidence`` (the pose failed the uncertainty filters) or ``failed:<reason>``
 (``unreadable``, ``no_mask``, ``empty_mask``, ``full_mask``, ``no_depth``, ``pose_engine``); ``reason`` the detail.
 ``ambiguous`` (1/0): the frame could not tell the pose from a 180-degree flip (``core/pose/flips.py``); such a
-usable, confident frame has status ``ambiguous`` (SPEC section 9).
+usable, confident frame has status ``ambiguous`` (SPEC section 9)."""
 
 FULL_MASK_FRACTION = 0.95
 """A mask covering at least this fraction of the image is a failed segmentation, not an object."""
