@@ -103,12 +103,39 @@ def crop_intrinsics(K: np.ndarray, window: Window) -> np.ndarray:
     ``(u + 0.5 - x0) * sx - 0.5`` with ``sx = out_w / w``.
     """
     K = check_intrinsics(K)
-    sx = window.out_w / window.w
-    sy = window.out_h / window.h
-    A = np.array(
-        [[sx, 0.0, (0.5 - window.x0) * sx - 0.5], [0.0, sy, (0.5 - window.y0) * sy - 0.5], [0.0, 0.0, 1.0]]
-    )
+    A = _window_affine(np.array([window.x0]), np.array([window.y0]), np.array([window.out_w / window.w]),
+                       np.array([window.out_h / window.h]))[0]
     return A @ K
+
+
+def _window_affine(x0: np.ndarray, y0: np.ndarray, sx: np.ndarray, sy: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) frame-to-crop pixel maps of N windows (SPEC section 7: ``u -> (u + 0.5 - x0) sx - 0.5``)."""
+    A = np.zeros((len(x0), 3, 3))
+    A[:, 0, 0] = sx
+    A[:, 1, 1] = sy
+    A[:, 0, 2] = (0.5 - x0) * sx - 0.5
+    A[:, 1, 2] = (0.5 - y0) * sy - 0.5
+    A[:, 2, 2] = 1.0
+    return A
+
+
+def crop_intrinsics_batch(K: np.ndarray, poses: np.ndarray, center: np.ndarray, radius: float,
+                          size: int, margin: float) -> np.ndarray:
+    """(N, 3, 3) intrinsics of square ``size`` x ``size`` crops around each pose's projected object centre.
+
+    The batched :func:`object_window` + :func:`crop_intrinsics`: side = projected bounding-sphere
+    diameter x ``margin``, ``center`` (3,) the object-frame centre, poses (N, 4, 4). Unlike
+    ``object_window`` a centre behind the camera does not raise (depth clamped to 1 mm): hypotheses
+    can be wrong, and the scorer rejects them.
+    """
+    K = check_intrinsics(K)
+    pc = poses[:, :3, :3] @ center + poses[:, :3, 3]
+    z = np.maximum(pc[:, 2], 1e-3)
+    u = K[0, 0] * pc[:, 0] / z + K[0, 2]
+    v = K[1, 1] * pc[:, 1] / z + K[1, 2]
+    side = 2.0 * radius * margin * max(K[0, 0], K[1, 1]) / z
+    s = size / side
+    return _window_affine(u - side / 2 + 0.5, v - side / 2 + 0.5, s, s) @ K
 
 
 def full_window(width: int, height: int) -> Window:

@@ -25,7 +25,9 @@ from ..raster import get_rasterizer
 from .hypotheses import first_frame_hypotheses
 from .observation import FRAME_OK, check_frame, prepare_observation
 from .flips import FlipTest, principal_flips
-from .refiner import Refiner, RenderCompareRefiner, check_poses, crop_intrinsics_batch, model_arrays
+from ..camera import crop_intrinsics_batch
+from .model_arrays import check_poses, model_arrays
+from .refiner import Refiner, RenderCompareRefiner
 from .scorer import RenderCompareScorer, Scorer, ScoreDetails
 from .selection import Selection, select_pose
 from .settings import PoseSettings

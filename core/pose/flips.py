@@ -29,7 +29,8 @@ import numpy as np
 
 from ..mesh import ObjectMesh
 from ..se3 import so3_exp
-from .refiner import ModelCache, crop_intrinsics_batch
+from ..camera import crop_intrinsics_batch
+from .model_arrays import ModelCache
 
 AB_CAP = 60.0
 """a*b* distances are truncated here (a wrong colour counts as wrong, however wrong)."""

@@ -38,7 +38,8 @@ from ..mesh import ObjectMesh
 from ..raster import get_rasterizer
 from .kernels import score_batch
 from .observation import Observation, prepare_observation
-from .refiner import ModelCache, check_poses, crop_intrinsics_batch
+from ..camera import crop_intrinsics_batch
+from .model_arrays import ModelCache, check_poses
 from .settings import PoseSettings
 
 
