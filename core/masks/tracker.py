@@ -1,0 +1,250 @@
+"""``ImageMaskTracker``: a weight-free object mask tracker from colour and depth evidence.
+
+Per frame, on a crop around the previous mask and the prior (the predicted pose's projection):
+
+1. **colour**: log-likelihood ratio of two colour histograms (object vs. its surroundings), learned from
+   frame 0's mask and blended with each accepted mask (lighting and white balance drift over a video).
+   The surroundings' histogram is learned in a band just outside the mask, which is where a hand or a
+   gripper holding the object appears, so their colours count against the object.
+2. **depth**: pixels with a reading outside the object's depth band (the previous mask's robust depth
+   range, widened by a margin for motion) are background whatever their colour; this cuts the table,
+   the wall and clutter of similar colour.
+3. **shape prior**: a clipped signed distance to the prior's boundary (and, more weakly, to the previous
+   mask's), so the prior pulls where colour is ambiguous but does not override clear colour evidence:
+   an occluding hand inside the projection is removed by its colour.
+4. the summed log-odds are thresholded, optionally refined by ``cv2.grabCut`` (its GMMs see colour
+   detail the histograms blur), cleaned morphologically, and only components touching the prior or the
+   previous mask are kept.
+
+Collapse: when the estimate's area changes more than ``collapse_ratio`` times from the previous accepted
+mask in one frame, the estimate is rejected, ``MaskInfo.collapsed`` is set and the prior (depth-checked)
+or, without a prior, the previous mask is returned; the colour models are not updated from it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..sequence import Frame
+from .base import MaskInfo, check_first_mask
+
+
+@dataclass
+class MaskTrackerSettings:
+    """Settings of :class:`ImageMaskTracker` (one field, one option)."""
+
+    bins: int = field(default=16, metadata={"help": "colour histogram bins per RGB channel"})
+    learn_rate: float = field(default=0.3, metadata={"help": "weight of the newest accepted mask in the colour histograms"})
+    margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
+    band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
+    depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
+    prior_weight: float = field(default=2.0, metadata={"help": "log-odds the prior adds deep inside it (and removes far outside)"})
+    prior_ramp_px: float = field(default=8.0, metadata={"help": "distance from the prior's boundary over which its log-odds ramp up (pixels)"})
+    previous_weight: float = field(default=1.0, metadata={"help": "log-odds of the previous mask (used like the prior, weaker: the object moved)"})
+    previous_ramp_px: float = field(default=12.0, metadata={"help": "ramp of the previous mask's log-odds (pixels)"})
+    bias: float = field(default=0.0, metadata={"help": "log-odds added everywhere (positive grows masks)"})
+    grabcut_iters: int = field(default=0, metadata={"help": "cv2.grabCut iterations refining the likelihood mask (0 = off)"})
+    smooth_px: int = field(default=2, metadata={"help": "radius of the morphological open/close that removes speckle (0 = off)"})
+    collapse_ratio: float = field(default=3.0, metadata={"help": "area change (either way) in one frame that counts as a collapse"})
+    max_first_fraction: float = field(default=0.9, metadata={"help": "a first mask covering more of the image than this is refused"})
+
+
+def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) half-open box of the True pixels of an (H, W) bool mask, None when empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _signed_distance(mask: np.ndarray) -> np.ndarray:
+    """(h, w) float32 distance in pixels to the boundary of an (h, w) bool mask: > 0 inside, < 0 outside."""
+    m = mask.astype(np.uint8)
+    inside = cv2.distanceTransform(m, cv2.DIST_L2, 3)
+    outside = cv2.distanceTransform(1 - m, cv2.DIST_L2, 3)
+    return inside - outside
+
+
+def _disk(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+class ImageMaskTracker:
+    """Weight-free :class:`~.base.MaskSource`: colour histograms + depth band + shape prior (module docstring)."""
+
+    name = "tracker"
+
+    def __init__(self, settings: MaskTrackerSettings | None = None) -> None:
+        self.settings = settings or MaskTrackerSettings()
+        s = self.settings
+        if s.bins < 2 or 256 % s.bins:
+            raise ValueError(f"bins: must divide 256 and be >= 2, got {s.bins}")
+        if not 0.0 <= s.learn_rate <= 1.0:
+            raise ValueError(f"learn_rate: must be in [0, 1], got {s.learn_rate}")
+        if s.collapse_ratio <= 1.0:
+            raise ValueError(f"collapse_ratio: must be > 1, got {s.collapse_ratio}")
+        self._shift = int(np.log2(256 // s.bins))
+        self._prev: np.ndarray | None = None
+        self._obj_hist: np.ndarray | None = None
+        self._bg_hist: np.ndarray | None = None
+        self._z: tuple[float, float] = (0.0, np.inf)
+
+    # ------------------------------------------------------------------ models
+
+    def _colour_index(self, rgb: np.ndarray) -> np.ndarray:
+        """(h, w) int32 histogram bin of each pixel of an (h, w, 3) uint8 image."""
+        q = (rgb >> self._shift).astype(np.int32)
+        b = self.settings.bins
+        return (q[..., 0] * b + q[..., 1]) * b + q[..., 2]
+
+    def _histograms(self, idx: np.ndarray, obj: np.ndarray, bg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised (bins^3,) histograms of the object and background pixels of one frame."""
+        n = self.settings.bins ** 3
+        ho = np.bincount(idx[obj], minlength=n).astype(np.float64)
+        hb = np.bincount(idx[bg], minlength=n).astype(np.float64)
+        return ho / max(ho.sum(), 1.0), hb / max(hb.sum(), 1.0)
+
+    def _learn(self, frame: Frame, mask: np.ndarray, rate: float) -> None:
+        """Blend the colour histograms and reset the depth band from an accepted (H, W) bool mask."""
+        s = self.settings
+        box = _bbox(mask)
+        assert box is not None
+        h, w = mask.shape
+        y0, y1, x0, x1 = box
+        m = s.band_px + 2
+        y0, y1, x0, x1 = max(y0 - m, 0), min(y1 + m, h), max(x0 - m, 0), min(x1 + m, w)
+        crop = mask[y0:y1, x0:x1].astype(np.uint8)
+        # Object colours from slightly inside the mask (its edge pixels mix with the background),
+        # background colours from a band outside it (a holding hand or gripper is there).
+        inner = cv2.erode(crop, _disk(1)) > 0
+        if inner.sum() < 0.3 * crop.sum():
+            inner = crop > 0
+        near = cv2.dilate(crop, _disk(2)) > 0
+        band = (cv2.dilate(crop, _disk(s.band_px)) > 0) & ~near
+        idx = self._colour_index(frame.rgb[y0:y1, x0:x1])
+        ho, hb = self._histograms(idx, inner, band)
+        if self._obj_hist is None or rate >= 1.0:
+            self._obj_hist, self._bg_hist = ho, hb
+        else:
+            self._obj_hist = (1 - rate) * self._obj_hist + rate * ho
+            self._bg_hist = (1 - rate) * self._bg_hist + rate * hb
+        z = frame.depth[mask]
+        z = z[z > 0]
+        if z.size >= 20:
+            lo, hi = np.percentile(z, [2.0, 98.0])
+            self._z = (float(lo), float(hi))
+
+    # ------------------------------------------------------------------ the interface
+
+    def start(self, frame0: Frame, mask0: np.ndarray) -> None:
+        m = check_first_mask(frame0, mask0, self.settings.max_first_fraction)
+        self._obj_hist = self._bg_hist = None
+        self._learn(frame0, m, 1.0)
+        self._prev = m
+
+    def mask(self, frame: Frame, prior: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+        t0 = time.perf_counter()
+        if self._prev is None:
+            raise RuntimeError("ImageMaskTracker.mask: call start(frame0, mask0) first")
+        s = self.settings
+        h, w = frame.depth.shape
+        if prior is not None:
+            prior = np.asarray(prior, bool)
+            if prior.shape != (h, w):
+                raise ValueError(f"prior: shape {prior.shape} does not match the frame {(h, w)}")
+            if not prior.any():
+                prior = None  # the pose left the image: nothing to pull towards
+        est = self._estimate(frame, prior)
+        prev_area = int(self._prev.sum())
+        area = int(est.sum())
+        ratio = area / max(prev_area, 1)
+        collapsed = area == 0 or ratio > s.collapse_ratio or ratio < 1.0 / s.collapse_ratio
+        fallback = None
+        if collapsed:
+            if prior is not None:
+                out, fallback = prior & self._depth_ok(frame.depth), "prior"
+                if not out.any():
+                    out = prior
+            else:
+                out, fallback = self._prev.copy(), "previous"
+        else:
+            out = est
+            self._learn(frame, out, s.learn_rate)
+        if out.any():
+            self._prev = out
+        info = MaskInfo(source=self.name, area=int(out.sum()), area_ratio=float(ratio), collapsed=collapsed,
+                        fallback=fallback, ms=(time.perf_counter() - t0) * 1000.0)
+        return out, info
+
+    # ------------------------------------------------------------------ one estimate
+
+    def _depth_ok(self, depth: np.ndarray) -> np.ndarray:
+        """(same shape) bool: no reading, or a reading inside the object's widened depth band."""
+        lo, hi = self._z
+        m = self.settings.depth_margin
+        return (depth <= 0) | ((depth > lo - m) & (depth < hi + m))
+
+    def _estimate(self, frame: Frame, prior: np.ndarray | None) -> np.ndarray:
+        """(H, W) bool estimate from colour, depth and the shape priors (before the collapse check)."""
+        s = self.settings
+        h, w = frame.depth.shape
+        prev = self._prev
+        assert prev is not None and self._obj_hist is not None and self._bg_hist is not None
+        support = prev if prior is None else prev | prior
+        box = _bbox(support)
+        assert box is not None
+        y0, y1, x0, x1 = box
+        m = s.margin_px + int(0.15 * max(y1 - y0, x1 - x0))  # larger objects move more pixels
+        y0, y1, x0, x1 = max(y0 - m, 0), min(y1 + m, h), max(x0 - m, 0), min(x1 + m, w)
+        rgb = frame.rgb[y0:y1, x0:x1]
+        depth = frame.depth[y0:y1, x0:x1]
+
+        # Colour log-likelihood ratio; the floor stands for colours never seen on either side.
+        eps = 1e-4
+        llr = np.log(self._obj_hist + eps) - np.log(self._bg_hist + eps)
+        score = llr[self._colour_index(rgb)].astype(np.float32)
+        score = np.clip(score, -6.0, 6.0)
+        score += np.float32(s.bias)
+
+        pv = prev[y0:y1, x0:x1]
+        ramp = np.clip(_signed_distance(pv) / s.previous_ramp_px, -1.0, 1.0)
+        score += np.float32(s.previous_weight if prior is None else 0.5 * s.previous_weight) * ramp
+        if prior is not None:
+            pr = prior[y0:y1, x0:x1]
+            score += np.float32(s.prior_weight) * np.clip(_signed_distance(pr) / s.prior_ramp_px, -1.0, 1.0)
+        depth_ok = self._depth_ok(depth)
+        fg = (score > 0) & depth_ok
+
+        if s.grabcut_iters > 0 and fg.any() and (~fg).any():
+            gc = np.where(fg, cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
+            gc[score > 4.0] = cv2.GC_FGD
+            gc[(score < -4.0) | ~depth_ok] = cv2.GC_BGD
+            if (gc == cv2.GC_FGD).any() or (gc == cv2.GC_PR_FGD).any():
+                bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+                try:
+                    cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), gc, None, bgd, fgd, s.grabcut_iters,
+                                cv2.GC_INIT_WITH_MASK)
+                    fg = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)) & depth_ok
+                except cv2.error:
+                    pass  # a degenerate GMM (too few pixels on a side): keep the likelihood mask
+
+        u8 = fg.astype(np.uint8)
+        if s.smooth_px > 0:
+            k = _disk(s.smooth_px)
+            u8 = cv2.morphologyEx(cv2.morphologyEx(u8, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k)
+        # Keep the components that overlap where the object should be (prior, else previous mask).
+        anchor = (pr if prior is not None else pv)
+        n, labels = cv2.connectedComponents(u8, connectivity=8)
+        if n > 2:
+            hits = np.bincount(labels[anchor & (u8 > 0)], minlength=n)
+            hits[0] = 0
+            keep = hits > 0.02 * max(int(hits.sum()), 1)
+            u8 = keep[labels].astype(np.uint8)
+        out = np.zeros((h, w), bool)
+        out[y0:y1, x0:x1] = u8 > 0
+        return out
