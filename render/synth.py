@@ -32,6 +32,7 @@ from ..core.se3 import look_at_rotation, make_transform, so3_exp
 from ..core.sequence import Frame, write_frame, write_K
 from .appearance import AppearancePlan, AppearanceRanges, apply_camera, image_motion, light_rig, plan_appearance
 from .assets import TexturedMesh, load_textured_mesh
+from .mask_noise import draw_params, lost_frames, noise_meta, noise_streams, segmenter_noise
 from .motion import MOTIONS, Trajectory, rotation_travel
 from .noise import KinectNoise, apply_kinect_noise
 from .passes import render_passes
@@ -79,6 +80,10 @@ class SynthSettings:
         default="real", metadata={"help": "real: references and test frames under different, drifting lights, camera gain / "
                                           "white balance / gamma jitter, RGB noise, motion blur (all in meta.json); "
                                           "clean: the renderer's colours under the default light (the output before issue 12)"})
+    mask_noise: Literal["none", "segmenter"] = field(
+        default="none", metadata={"help": "none: exact masks; segmenter: a video segmenter's errors on the test frames' masks "
+                                          "(boundary noise, missed dark/specular parts, spill onto the hand/gripper, lost "
+                                          "frames; drawn from the seed, in meta.json; render/mask_noise.py)"})
     light_jitter: float = field(default=0.2, metadata={"help": "clean appearance: per-view light rotation (rad) and relative strength range (real: smooth drift instead)"})
     max_texture: int = field(default=1024, metadata={"help": "downscale textures to this side once (0 = full 4096 px)"})
     quiet: bool = field(default=False, metadata={"help": "no progress output"})
@@ -197,6 +202,8 @@ def synthesize(settings: SynthSettings) -> Path:
         raise ValueError(f"noise: expected 'kinect' or 'none', got {s.noise!r}")
     if s.appearance not in ("real", "clean"):
         raise ValueError(f"appearance: expected 'real' or 'clean', got {s.appearance!r}")
+    if s.mask_noise not in ("none", "segmenter"):
+        raise ValueError(f"mask_noise: expected 'none' or 'segmenter', got {s.mask_noise!r}")
     if s.refs < 0 or s.distractors < 0:
         raise ValueError(f"refs, distractors: must be >= 0, got {s.refs}, {s.distractors}")
     mesh_path = Path(s.mesh)
@@ -250,6 +257,13 @@ def synthesize(settings: SynthSettings) -> Path:
         plan = plan_appearance(np.random.default_rng(np.random.SeedSequence([s.seed, APPEARANCE_STREAM])),
                                s.frames, s.refs, image_motion(gt, center, K), AppearanceRanges())
 
+    # Mask noise has streams of its own: RGB, depth and all other draws are the same with it on or off.
+    mask_params = mask_lost = rng_mask_frames = None
+    if s.mask_noise == "segmenter":
+        rng_mask_params, rng_mask_lost, rng_mask_frames = noise_streams(s.seed)
+        mask_params = draw_params(rng_mask_params)
+        mask_lost = lost_frames(rng_mask_lost, s.frames, mask_params.lost_rate)
+
     write_K(out / "cam_K.txt", K)
     copy_model(mesh_path, out / "model")
     travel, max_from_first = rotation_travel(gt)
@@ -274,7 +288,10 @@ def synthesize(settings: SynthSettings) -> Path:
                   "cam2world_first": traj.cam2world[0].round(9).tolist()},
         "refs": {"count": s.refs, "spread_deg": s.ref_spread, "occluders_hidden": True},
         "appearance": plan.to_dict() if plan is not None else {"mode": "clean"},
-        "masks": "visible object pixels (occluded parts removed)",
+        "masks": "visible object pixels (occluded parts removed)" + (
+            "; test frames with segmenter errors (mask_noise)" if mask_params is not None else ""),
+        "mask_noise": (noise_meta(mask_params, None, mask_lost, s.seed, occluder="the gripper / hand instance pass")
+                       if mask_params is not None else {"model": "none"}),
         "frames": s.frames,
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
@@ -324,12 +341,12 @@ def synthesize(settings: SynthSettings) -> Path:
             timing["render"] += t1 - t0
             timing["noise"] += t2 - t1
             timing["camera"] += time.perf_counter() - t2
-            return rgb, depth, mask
+            return rgb, depth, mask, p
 
         # References first (they are short, and the test frames then stream out).
         for i, T in enumerate(refs_T):
             cam2world = traj.obj2world[0] @ np.linalg.inv(T)
-            rgb, depth, mask = shoot(cam2world, traj.obj2world[0], s.frames + i, False,
+            rgb, depth, mask, _ = shoot(cam2world, traj.obj2world[0], s.frames + i, False,
                                      plan.refs[i] if plan is not None else None)
             write_frame(out / "refs", f"{i:06d}", Frame(rgb, depth, K, mask, T), pose_dir="poses")
         if s.refs:
@@ -337,8 +354,14 @@ def synthesize(settings: SynthSettings) -> Path:
 
         t_start = time.perf_counter()
         for k in range(s.frames):
-            rgb, depth, mask = shoot(traj.cam2world[k], traj.obj2world[k], k, True,
-                                     plan.frames[k] if plan is not None else None)
+            rgb, depth, mask, passes = shoot(traj.cam2world[k], traj.obj2world[k], k, True,
+                                             plan.frames[k] if plan is not None else None)
+            if mask_params is not None:
+                # one generator per frame, drawn whether or not the frame is lost: frame k's errors
+                # do not depend on which earlier frames were lost
+                frame_rng = np.random.default_rng(rng_mask_frames.integers(0, 2**63))
+                occ = passes.mask(ID_OCCLUDER) if occluder is not None else None
+                mask = None if mask_lost[k] else segmenter_noise(mask, rgb, depth, occ, frame_rng, mask_params)
             t_w = time.perf_counter()
             write_frame(out, f"{k:06d}", Frame(rgb, depth, K, mask, gt[k]))
             timing["write"] += time.perf_counter() - t_w

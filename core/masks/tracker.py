@@ -37,7 +37,8 @@ from .base import MaskInfo, check_first_mask
 class MaskTrackerSettings:
     """Settings of :class:`ImageMaskTracker` (one field, one option)."""
 
-    bins: int = field(default=16, metadata={"help": "colour histogram bins per RGB channel"})
+    luma_bins: int = field(default=8, metadata={"help": "colour histogram bins of luma Y (coarse: shading changes Y most)"})
+    chroma_bins: int = field(default=16, metadata={"help": "colour histogram bins of each chroma channel (Cr, Cb)"})
     learn_rate: float = field(default=0.3, metadata={"help": "weight of the newest accepted mask in the colour histograms"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
@@ -48,6 +49,7 @@ class MaskTrackerSettings:
     previous_ramp_px: float = field(default=12.0, metadata={"help": "ramp of the previous mask's log-odds (pixels)"})
     bias: float = field(default=0.0, metadata={"help": "log-odds added everywhere (positive grows masks)"})
     grabcut_iters: int = field(default=0, metadata={"help": "cv2.grabCut iterations refining the likelihood mask (0 = off)"})
+    grabcut_scale: float = field(default=0.5, metadata={"help": "grabCut runs on the crop resized by this factor (its cost grows with the pixels)"})
     smooth_px: int = field(default=2, metadata={"help": "radius of the morphological open/close that removes speckle (0 = off)"})
     collapse_ratio: float = field(default=3.0, metadata={"help": "area change (either way) in one frame that counts as a collapse"})
     max_first_fraction: float = field(default=0.9, metadata={"help": "a first mask covering more of the image than this is refused"})
@@ -82,13 +84,19 @@ class ImageMaskTracker:
     def __init__(self, settings: MaskTrackerSettings | None = None) -> None:
         self.settings = settings or MaskTrackerSettings()
         s = self.settings
-        if s.bins < 2 or 256 % s.bins:
-            raise ValueError(f"bins: must divide 256 and be >= 2, got {s.bins}")
+        for name in ("luma_bins", "chroma_bins"):
+            b = getattr(s, name)
+            if b < 2 or 256 % b:
+                raise ValueError(f"{name}: must divide 256 and be >= 2, got {b}")
+        if not 0.1 <= s.grabcut_scale <= 1.0:
+            raise ValueError(f"grabcut_scale: must be in [0.1, 1], got {s.grabcut_scale}")
         if not 0.0 <= s.learn_rate <= 1.0:
             raise ValueError(f"learn_rate: must be in [0, 1], got {s.learn_rate}")
         if s.collapse_ratio <= 1.0:
             raise ValueError(f"collapse_ratio: must be > 1, got {s.collapse_ratio}")
-        self._shift = int(np.log2(256 // s.bins))
+        self._shift_y = int(np.log2(256 // s.luma_bins))
+        self._shift_c = int(np.log2(256 // s.chroma_bins))
+        self._n_bins = s.luma_bins * s.chroma_bins ** 2
         self._prev: np.ndarray | None = None
         self._obj_hist: np.ndarray | None = None
         self._bg_hist: np.ndarray | None = None
@@ -97,20 +105,25 @@ class ImageMaskTracker:
     # ------------------------------------------------------------------ models
 
     def _colour_index(self, rgb: np.ndarray) -> np.ndarray:
-        """(h, w) int32 histogram bin of each pixel of an (h, w, 3) uint8 image."""
-        q = (rgb >> self._shift).astype(np.int32)
-        b = self.settings.bins
-        return (q[..., 0] * b + q[..., 1]) * b + q[..., 2]
+        """(h, w) int32 histogram bin of each pixel of an (h, w, 3) uint8 RGB image (YCrCb bins)."""
+        ycc = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YCrCb)
+        b = self.settings.chroma_bins
+        y = (ycc[..., 0] >> self._shift_y).astype(np.int32)
+        return (y * b + (ycc[..., 1] >> self._shift_c)) * b + (ycc[..., 2] >> self._shift_c)
 
     def _histograms(self, idx: np.ndarray, obj: np.ndarray, bg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised (bins^3,) histograms of the object and background pixels of one frame."""
-        n = self.settings.bins ** 3
+        n = self._n_bins
         ho = np.bincount(idx[obj], minlength=n).astype(np.float64)
         hb = np.bincount(idx[bg], minlength=n).astype(np.float64)
         return ho / max(ho.sum(), 1.0), hb / max(hb.sum(), 1.0)
 
-    def _learn(self, frame: Frame, mask: np.ndarray, rate: float) -> None:
-        """Blend the colour histograms and reset the depth band from an accepted (H, W) bool mask."""
+    def _learn(self, frame: Frame, mask: np.ndarray, rate: float, prior: np.ndarray | None = None) -> None:
+        """Blend the colour histograms and reset the depth band from an accepted (H, W) bool mask.
+
+        The background band leaves out the (H, W) bool ``prior``'s pixels: object parts the mask missed
+        lie there, and learning them as background would make the miss grow frame by frame.
+        """
         s = self.settings
         box = _bbox(mask)
         assert box is not None
@@ -124,8 +137,10 @@ class ImageMaskTracker:
         inner = cv2.erode(crop, _disk(1)) > 0
         if inner.sum() < 0.3 * crop.sum():
             inner = crop > 0
-        near = cv2.dilate(crop, _disk(2)) > 0
-        band = (cv2.dilate(crop, _disk(s.band_px)) > 0) & ~near
+        outside = cv2.distanceTransform(1 - crop, cv2.DIST_L2, 3)
+        band = (outside > 2.5) & (outside <= s.band_px)
+        if prior is not None:
+            band &= ~prior[y0:y1, x0:x1]
         idx = self._colour_index(frame.rgb[y0:y1, x0:x1])
         ho, hb = self._histograms(idx, inner, band)
         if self._obj_hist is None or rate >= 1.0:
@@ -174,7 +189,7 @@ class ImageMaskTracker:
                 out, fallback = self._prev.copy(), "previous"
         else:
             out = est
-            self._learn(frame, out, s.learn_rate)
+            self._learn(frame, out, s.learn_rate, prior)
         if out.any():
             self._prev = out
         info = MaskInfo(source=self.name, area=int(out.sum()), area_ratio=float(ratio), collapsed=collapsed,
@@ -221,17 +236,7 @@ class ImageMaskTracker:
         fg = (score > 0) & depth_ok
 
         if s.grabcut_iters > 0 and fg.any() and (~fg).any():
-            gc = np.where(fg, cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
-            gc[score > 4.0] = cv2.GC_FGD
-            gc[(score < -4.0) | ~depth_ok] = cv2.GC_BGD
-            if (gc == cv2.GC_FGD).any() or (gc == cv2.GC_PR_FGD).any():
-                bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-                try:
-                    cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), gc, None, bgd, fgd, s.grabcut_iters,
-                                cv2.GC_INIT_WITH_MASK)
-                    fg = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)) & depth_ok
-                except cv2.error:
-                    pass  # a degenerate GMM (too few pixels on a side): keep the likelihood mask
+            fg = self._grabcut(rgb, score, fg, depth_ok)
 
         u8 = fg.astype(np.uint8)
         if s.smooth_px > 0:
@@ -248,3 +253,28 @@ class ImageMaskTracker:
         out = np.zeros((h, w), bool)
         out[y0:y1, x0:x1] = u8 > 0
         return out
+
+    def _grabcut(self, rgb: np.ndarray, score: np.ndarray, fg: np.ndarray, depth_ok: np.ndarray) -> np.ndarray:
+        """(h, w) bool: ``cv2.grabCut`` seeded with the likelihood mask ``fg`` on the resized crop.
+
+        Confident log-odds (|score| > 4) and depth-rejected pixels are fixed labels; the rest are "probable".
+        """
+        s = self.settings
+        h, w = fg.shape
+        gc = np.where(fg, cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
+        gc[score > 4.0] = cv2.GC_FGD
+        gc[(score < -4.0) | ~depth_ok] = cv2.GC_BGD
+        img = np.ascontiguousarray(rgb[..., ::-1])
+        if s.grabcut_scale < 1.0:
+            size = (max(int(round(w * s.grabcut_scale)), 8), max(int(round(h * s.grabcut_scale)), 8))
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+            gc = cv2.resize(gc, size, interpolation=cv2.INTER_NEAREST)
+        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        try:
+            cv2.grabCut(img, gc, None, bgd, fgd, s.grabcut_iters, cv2.GC_INIT_WITH_MASK)
+        except cv2.error:
+            return fg  # a degenerate GMM (too few pixels on one side): keep the likelihood mask
+        out = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
+        if out.shape != (h, w):
+            out = cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST)
+        return (out > 0) & depth_ok
