@@ -40,6 +40,7 @@ class MaskTrackerSettings:
     luma_bins: int = field(default=8, metadata={"help": "colour histogram bins of luma Y (coarse: shading changes Y most)"})
     chroma_bins: int = field(default=16, metadata={"help": "colour histogram bins of each chroma channel (Cr, Cb)"})
     learn_rate: float = field(default=0.3, metadata={"help": "weight of the newest accepted mask in the colour histograms"})
+    anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
     depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
@@ -47,6 +48,10 @@ class MaskTrackerSettings:
     prior_ramp_px: float = field(default=8.0, metadata={"help": "distance from the prior's boundary over which its log-odds ramp up (pixels)"})
     previous_weight: float = field(default=1.0, metadata={"help": "log-odds of the previous mask (used like the prior, weaker: the object moved)"})
     previous_ramp_px: float = field(default=12.0, metadata={"help": "ramp of the previous mask's log-odds (pixels)"})
+    segment_weight: float = field(default=2.0, metadata={"help": "log-odds of depth-continuous segments mostly inside (+) or outside (-) the prior"})
+    segment_gate: float = field(default=3.0, metadata={"help": "no positive segment vote where the colour log-odds are below -this (a hand touching the object shares its surface)"})
+    depth_edge: float = field(default=0.01, metadata={"help": "depth step (m) between neighbouring pixels that separates two surfaces"})
+    fill_holes: bool = field(default=True, metadata={"help": "fill holes enclosed by the mask whose depth fits the object (occluders enter from outside)"})
     bias: float = field(default=0.0, metadata={"help": "log-odds added everywhere (positive grows masks)"})
     grabcut_iters: int = field(default=0, metadata={"help": "cv2.grabCut iterations refining the likelihood mask (0 = off)"})
     grabcut_scale: float = field(default=0.5, metadata={"help": "grabCut runs on the crop resized by this factor (its cost grows with the pixels)"})
@@ -100,6 +105,7 @@ class ImageMaskTracker:
         self._prev: np.ndarray | None = None
         self._obj_hist: np.ndarray | None = None
         self._bg_hist: np.ndarray | None = None
+        self._obj_hist0: np.ndarray | None = None
         self._z: tuple[float, float] = (0.0, np.inf)
 
     # ------------------------------------------------------------------ models
@@ -145,6 +151,7 @@ class ImageMaskTracker:
         ho, hb = self._histograms(idx, inner, band)
         if self._obj_hist is None or rate >= 1.0:
             self._obj_hist, self._bg_hist = ho, hb
+            self._obj_hist0 = ho
         else:
             self._obj_hist = (1 - rate) * self._obj_hist + rate * ho
             self._bg_hist = (1 - rate) * self._bg_hist + rate * hb
@@ -221,9 +228,13 @@ class ImageMaskTracker:
 
         # Colour log-likelihood ratio; the floor stands for colours never seen on either side.
         eps = 1e-4
-        llr = np.log(self._obj_hist + eps) - np.log(self._bg_hist + eps)
+        # Frame 0's object colours are the only ones known to be right: a hand that once leaked into the
+        # mask would otherwise teach the running histogram its colours and stay.
+        obj = s.anchor_weight * self._obj_hist0 + (1.0 - s.anchor_weight) * self._obj_hist
+        llr = np.log(obj + eps) - np.log(self._bg_hist + eps)
         score = llr[self._colour_index(rgb)].astype(np.float32)
         score = np.clip(score, -6.0, 6.0)
+        colour = score.copy()
         score += np.float32(s.bias)
 
         pv = prev[y0:y1, x0:x1]
@@ -233,6 +244,11 @@ class ImageMaskTracker:
             pr = prior[y0:y1, x0:x1]
             score += np.float32(s.prior_weight) * np.clip(_signed_distance(pr) / s.prior_ramp_px, -1.0, 1.0)
         depth_ok = self._depth_ok(depth)
+        anchor = pr if prior is not None else pv
+        if s.segment_weight > 0:
+            vote = self._segment_vote(depth, depth_ok, anchor)
+            vote[(vote > 0) & (colour < -s.segment_gate)] = 0.0
+            score += np.float32(s.segment_weight) * vote
         fg = (score > 0) & depth_ok
 
         if s.grabcut_iters > 0 and fg.any() and (~fg).any():
@@ -243,16 +259,55 @@ class ImageMaskTracker:
             k = _disk(s.smooth_px)
             u8 = cv2.morphologyEx(cv2.morphologyEx(u8, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k)
         # Keep the components that overlap where the object should be (prior, else previous mask).
-        anchor = (pr if prior is not None else pv)
         n, labels = cv2.connectedComponents(u8, connectivity=8)
         if n > 2:
             hits = np.bincount(labels[anchor & (u8 > 0)], minlength=n)
             hits[0] = 0
             keep = hits > 0.02 * max(int(hits.sum()), 1)
             u8 = keep[labels].astype(np.uint8)
+        if s.fill_holes and u8.any():
+            u8 = u8 | (self._holes(u8) & depth_ok)
         out = np.zeros((h, w), bool)
         out[y0:y1, x0:x1] = u8 > 0
         return out
+
+    @staticmethod
+    def _holes(u8: np.ndarray) -> np.ndarray:
+        """(h, w) bool background pixels of the (h, w) uint8 mask that the crop border cannot reach."""
+        bg = (u8 == 0).astype(np.uint8)
+        n, labels = cv2.connectedComponents(bg, connectivity=4)
+        border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+        hole = np.ones(n, bool)
+        hole[border] = False
+        hole[0] = False  # label 0 is the mask itself
+        return hole[labels]
+
+    def _segment_vote(self, depth: np.ndarray, depth_ok: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+        """(h, w) float32 in {-1, 0, 1}: +1 on depth-continuous segments mostly inside ``anchor``, -1 on
+        those mostly outside, 0 elsewhere (no reading, depth edges, small segments).
+
+        A surface is one segment when no step larger than ``depth_edge`` separates neighbouring pixels;
+        the table behind a held object, or a box beside it, is cut off by the step, whatever its colour.
+        """
+        valid = depth > 0
+        edge = np.zeros(depth.shape, bool)
+        step = np.abs(np.diff(depth, axis=1)) > self.settings.depth_edge
+        edge[:, 1:] |= step
+        edge[:, :-1] |= step
+        step = np.abs(np.diff(depth, axis=0)) > self.settings.depth_edge
+        edge[1:] |= step
+        edge[:-1] |= step
+        cont = (valid & depth_ok & ~edge).astype(np.uint8)
+        n, labels = cv2.connectedComponents(cont, connectivity=4)
+        if n <= 1:
+            return np.zeros(depth.shape, np.float32)
+        size = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
+        inside = np.bincount(labels[anchor], minlength=n).astype(np.float64)
+        frac = inside / np.maximum(size, 1.0)
+        vote = np.where(frac > 0.5, 1.0, np.where(frac < 0.2, -1.0, 0.0)).astype(np.float32)
+        vote[(size < 30)] = 0.0
+        vote[0] = 0.0  # label 0: no reading, edges, outside the depth band
+        return vote[labels]
 
     def _grabcut(self, rgb: np.ndarray, score: np.ndarray, fg: np.ndarray, depth_ok: np.ndarray) -> np.ndarray:
         """(h, w) bool: ``cv2.grabCut`` seeded with the likelihood mask ``fg`` on the resized crop.
