@@ -94,7 +94,7 @@ def lost_frames(rng: np.random.Generator, n_frames: int, lost_rate: float) -> np
 
 
 def smooth_field(rng: np.random.Generator, shape: tuple[int, int], scale_px: float) -> np.ndarray:
-    """(H, W) float32 random field, smooth over about ``scale_px`` pixels, rescaled to [-1, 1].
+    """(H, W) float32 random field, smooth over about ``scale_px`` pixels, in [-1, 1] (unit std, clipped).
 
     White noise on a grid ``scale_px`` coarser, bicubically upsampled: cheap and smooth.
     """
@@ -102,13 +102,19 @@ def smooth_field(rng: np.random.Generator, shape: tuple[int, int], scale_px: flo
     gh, gw = max(int(np.ceil(h / scale_px)) + 2, 2), max(int(np.ceil(w / scale_px)) + 2, 2)
     coarse = rng.standard_normal((gh, gw)).astype(np.float32)
     f = cv2.resize(coarse, (int(gw * scale_px), int(gh * scale_px)), interpolation=cv2.INTER_CUBIC)[:h, :w]
-    lo, hi = float(f.min()), float(f.max())
-    return np.zeros((h, w), np.float32) if hi <= lo else (2.0 * (f - lo) / (hi - lo) - 1.0).astype(np.float32)
+    # unit standard deviation, clipped: about a third of the image sits at the extremes, so the
+    # displacement reaches its full size along much of the boundary, not only at a few peaks
+    sd = float(f.std())
+    return np.zeros((h, w), np.float32) if sd <= 0 else np.clip(f / sd, -1.0, 1.0).astype(np.float32)
 
 
 def _signed_distance(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 distance to the boundary curve, which runs half a pixel outside the mask's edge
+    pixels: > 0 inside, < 0 outside (edge pixels +-0.5, so a 1-pixel displacement can move them)."""
     m = mask.astype(np.uint8)
-    return cv2.distanceTransform(m, cv2.DIST_L2, 5) - cv2.distanceTransform(1 - m, cv2.DIST_L2, 5)
+    inside = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.where(m > 0, inside - 0.5, 0.5 - outside).astype(np.float32)
 
 
 def segmenter_noise(mask: np.ndarray, rgb: np.ndarray, depth: np.ndarray | None, occluder_mask: np.ndarray | None,
@@ -139,7 +145,8 @@ def segmenter_noise(mask: np.ndarray, rgb: np.ndarray, depth: np.ndarray | None,
     out = m
     if p.boundary_px > 0:
         sd = _signed_distance(m)
-        # a pixel changes only where |sd| < boundary_px: the field is bounded by 1
+        # a pixel changes only where |sd| < boundary_px (the field is bounded by 1): within
+        # boundary_px + 0.5 of the nearest pixel on the other side
         out = (sd + np.float32(p.boundary_px) * boundary) > 0
     if p.miss_rate > 0:
         y = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)

@@ -1,0 +1,276 @@
+"""``core.masks`` (mask sources) and ``render.mask_noise`` (segmenter-like mask errors).
+
+The tracker tests use small numpy scenes whose true masks are closed forms (an ellipse moving on a
+textured wall, a bar occluding it); the noise tests check each error kind against an exact
+(scipy) distance transform and the image's own luma, independent of the code under test.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from uapose.core.masks import ImageMaskTracker, MaskSource, PriorMaskSource, mask_iou
+from uapose.core.sequence import Frame, Sequence, write_frame, write_K
+from uapose.render.mask_noise import (MaskNoiseRanges, SegmenterNoiseParams, corrupt_sequence_masks, lost_frames,
+                                      segmenter_noise)
+
+H, W = 120, 160
+K = np.array([[150.0, 0, (W - 1) / 2], [0, 150.0, (H - 1) / 2], [0, 0, 1]])
+YY, XX = np.mgrid[0:H, 0:W]
+
+
+def ellipse(cx: float, cy: float, a: float = 22.0, b: float = 15.0) -> np.ndarray:
+    """(H, W) bool closed-form mask of an axis-aligned ellipse (pixel centres on integers)."""
+    return ((XX - cx) / a) ** 2 + ((YY - cy) / b) ** 2 <= 1.0
+
+
+def bar(x0: int, x1: int) -> np.ndarray:
+    """(H, W) bool vertical bar from the top edge down to row 80 (an occluder entering from outside)."""
+    return (XX >= x0) & (XX < x1) & (YY < 80)
+
+
+def scene(obj: np.ndarray | None, rng: np.random.Generator, occluder: np.ndarray | None = None) -> Frame:
+    """A frame: a noisy blue-grey wall at 1.0 m, the object (yellow-red stripes) at 0.6 m, a skin-coloured
+    occluder at 0.59 m (in front, similarly deep)."""
+    rgb = np.empty((H, W, 3), np.float64)
+    rgb[:] = (90.0, 100.0, 125.0)
+    depth = np.full((H, W), 1.0, np.float32)
+    if obj is not None:
+        stripes = ((XX // 4) % 2).astype(bool)  # texture: the tracker must model two colours
+        rgb[obj & stripes] = (220.0, 190.0, 40.0)
+        rgb[obj & ~stripes] = (200.0, 50.0, 40.0)
+        depth[obj] = 0.6
+    if occluder is not None:
+        rgb[occluder] = (205.0, 160.0, 140.0)
+        depth[occluder] = 0.59
+    rgb += rng.normal(0.0, 4.0, rgb.shape)
+    depth = depth + rng.normal(0.0, 0.001, depth.shape).astype(np.float32)
+    return Frame(np.clip(rgb, 0, 255).astype(np.uint8), depth.astype(np.float32), K.copy())
+
+
+# ---------------------------------------------------------------------------------------------- tracker
+
+
+def test_sources_implement_the_protocol():
+    assert isinstance(ImageMaskTracker(), MaskSource)
+    assert isinstance(PriorMaskSource(), MaskSource)
+
+
+@pytest.mark.parametrize("with_prior", [False, True])
+def test_tracker_follows_a_moving_textured_blob(rng, with_prior):
+    tracker = ImageMaskTracker()
+    tracker.start(scene(ellipse(50, 60), rng), ellipse(50, 60))
+    for k in range(1, 8):
+        cx, cy = 50 + 4 * k, 60 + (k % 3)  # 4 px per frame to the right, jittering vertically
+        truth = ellipse(cx, cy)
+        # the prior is the projection of a pose a little off: the ellipse 2 px away
+        prior = ellipse(cx + 2, cy - 1) if with_prior else None
+        m, info = tracker.mask(scene(truth, rng), prior)
+        assert m.shape == (H, W) and m.dtype == bool
+        assert mask_iou(m, truth) > 0.9, (k, mask_iou(m, truth))
+        assert not info.collapsed and info.area == int(m.sum())
+
+
+def test_tracker_rejects_a_similarly_deep_occluder_of_another_colour(rng):
+    occ = bar(60, 70)
+    obj0 = ellipse(50, 60)
+    tracker = ImageMaskTracker()
+    tracker.start(scene(obj0, rng, occ), obj0 & ~occ)
+    prior_source = PriorMaskSource()
+    prior_source.start(scene(obj0, rng, occ), obj0 & ~occ)
+    for k in range(1, 6):
+        full = ellipse(50 + 3 * k, 60)
+        visible = full & ~occ
+        frame = scene(full, rng, occ)
+        # the prior is the model's projection: it knows nothing of the occluder
+        m, _ = tracker.mask(frame, full)
+        assert mask_iou(m, visible) > 0.88, (k, mask_iou(m, visible))
+        hidden = full & occ
+        assert hidden.sum() > 100  # the occluder really covers part of the projection
+        assert (m & hidden).sum() < 0.1 * hidden.sum()
+        # the depth-checked projection keeps the occluder (1 cm in front is inside any depth band)
+        p, _ = prior_source.mask(frame, full)
+        assert (p & hidden).sum() > 0.9 * hidden.sum()
+
+
+def test_collapse_is_flagged_and_falls_back(rng):
+    obj = ellipse(50, 60)
+    tracker = ImageMaskTracker()
+    tracker.start(scene(obj, rng), obj)
+    m1, info1 = tracker.mask(scene(ellipse(53, 60), rng), ellipse(53, 60))
+    assert not info1.collapsed
+    # the object vanishes from the image (lost behind something of the wall's colour and depth)
+    prior = ellipse(56, 60)
+    m2, info2 = tracker.mask(scene(None, rng), prior)
+    assert info2.collapsed and info2.fallback == "prior"
+    assert info2.area_ratio < 1 / 3
+    assert np.array_equal(m2, prior)
+    # without a prior the last accepted mask is held
+    m3, info3 = tracker.mask(scene(None, rng), None)
+    assert info3.collapsed and info3.fallback == "previous"
+    assert np.array_equal(m3, m2)
+
+
+def test_collapse_on_growth(rng):
+    obj = ellipse(50, 60, 10, 8)
+    tracker = ImageMaskTracker()
+    tracker.start(scene(obj, rng), obj)
+    big = ellipse(60, 60, 40, 30)  # 15x the area in one frame
+    m, info = tracker.mask(scene(big, rng), None)
+    if info.collapsed:  # the tracker may not follow the jump at all (no prior says where it went) ...
+        assert info.fallback == "previous" and np.array_equal(m, obj)
+    else:  # ... but if its estimate was accepted, the area change must be within the ratio
+        assert 1 / 3 <= info.area_ratio <= 3
+
+
+@pytest.mark.parametrize("source", [ImageMaskTracker, PriorMaskSource])
+def test_bad_first_masks_raise(rng, source):
+    f = scene(ellipse(50, 60), rng)
+    with pytest.raises(ValueError, match="empty"):
+        source().start(f, np.zeros((H, W), bool))
+    with pytest.raises(ValueError, match="covers"):
+        source().start(f, np.ones((H, W), bool))
+    no_depth = Frame(f.rgb, np.zeros((H, W), np.float32), K)
+    with pytest.raises(ValueError, match="valid depth"):
+        source().start(no_depth, ellipse(50, 60))
+    with pytest.raises(ValueError, match="shape"):
+        source().start(f, np.ones((10, 10), bool))
+    with pytest.raises(RuntimeError, match="start"):
+        source().mask(f, None)
+
+
+# ---------------------------------------------------------------------------------------------- segmenter noise
+
+ONLY = dict(boundary_px=0.0, miss_rate=0.0, spill_px=0.0, lost_rate=0.0)
+
+
+def _exact_distance_to_boundary(mask: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance of every pixel to the nearest pixel on the other side of the mask."""
+    return np.where(mask, ndimage.distance_transform_edt(mask), ndimage.distance_transform_edt(~mask))
+
+
+def test_boundary_noise_moves_only_pixels_near_the_boundary(rng):
+    mask = ellipse(80, 60, 40, 30)
+    f = scene(mask, rng)
+    for k in (1.0, 3.0):
+        p = SegmenterNoiseParams(**{**ONLY, "boundary_px": k, "boundary_scale_px": 10.0})
+        out = segmenter_noise(mask, f.rgb, f.depth, None, np.random.default_rng(1), p)
+        changed = out ^ mask
+        assert changed.sum() > 20  # not vacuous: the boundary did move
+        d = _exact_distance_to_boundary(mask)
+        assert d[changed].max() <= k + 1.0  # +1: a pixel on the wrong side is at distance >= 1
+        # both directions: some pixels grown, some eroded
+        assert (out & ~mask).any() and (mask & ~out).any()
+
+
+def test_missed_parts_are_dark_or_specular_object_pixels(rng):
+    mask = ellipse(80, 60, 40, 30)
+    f = scene(mask, rng)
+    rgb = f.rgb.copy()
+    rgb[(XX < 80) & mask] = 15  # a dark half
+    rgb[(YY < 50) & (XX >= 80) & mask] = 252  # a specular corner
+    p = SegmenterNoiseParams(**{**ONLY, "miss_rate": 0.6, "dark_luma": 35.0, "specular_luma": 245.0})
+    out = segmenter_noise(mask, rgb, f.depth, None, np.random.default_rng(2), p)
+    removed = mask & ~out
+    assert not (out & ~mask).any()
+    luma = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+    assert removed.sum() > 100
+    assert np.all((luma[removed] < 35) | (luma[removed] > 245))
+    # a mask over mid-tones loses nothing
+    out2 = segmenter_noise(mask, f.rgb, f.depth, None, np.random.default_rng(2), p)
+    assert np.array_equal(out2, mask)
+
+
+def test_spill_joins_occluder_pixels_near_the_mask(rng):
+    mask = ellipse(80, 60, 30, 20)
+    occ = bar(100, 125) & ~mask
+    f = scene(mask, rng, occ)
+    p = SegmenterNoiseParams(**{**ONLY, "spill_px": 4.0})
+    out = segmenter_noise(mask, f.rgb, f.depth, occ, np.random.default_rng(3), p)
+    added = out & ~mask
+    assert not (mask & ~out).any()
+    d_out = ndimage.distance_transform_edt(~mask)
+    assert added.sum() > 10 and np.all(occ[added]) and d_out[added].max() <= 4.0 + 1e-6
+    assert np.all(added[occ & (d_out <= 3.0)])  # every occluder pixel that close spilled
+
+
+def test_lost_frames_never_frame_0():
+    lost = lost_frames(np.random.default_rng(0), 200, 0.5)
+    assert not lost[0] and 60 < lost.sum() < 140
+
+
+def _tiny_sequence(root: Path, n: int = 6) -> Path:
+    rng = np.random.default_rng(5)
+    for k in range(n):
+        m = ellipse(50 + 3 * k, 60)
+        f = scene(m, rng, bar(70 + 3 * k, 80 + 3 * k) & ~m)
+        f.mask, f.pose, f.name = m, np.eye(4), f"{k:06d}"
+        write_frame(root, f.name, f)
+    write_K(root / "cam_K.txt", K)
+    (root / "meta.json").write_text(json.dumps({"seed": 5}))
+    return root
+
+
+def _mask_hashes(root: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((root / "masks").iterdir())}
+
+
+def test_corrupt_sequence_masks_is_seeded_and_keeps_other_files(tmp_path):
+    src = _tiny_sequence(tmp_path / "src")
+    a = corrupt_sequence_masks(src, tmp_path / "a", seed=1)
+    b = corrupt_sequence_masks(src, tmp_path / "b", seed=1)
+    c = corrupt_sequence_masks(src, tmp_path / "c", seed=2)
+    assert _mask_hashes(a) == _mask_hashes(b)
+    assert _mask_hashes(a) != _mask_hashes(c)
+    assert _mask_hashes(a) != _mask_hashes(src)
+    for sub in ("rgb", "depth", "annotated_poses"):
+        for p in (src / sub).iterdir():
+            assert (a / sub / p.name).read_bytes() == p.read_bytes()
+    meta = json.loads((a / "meta.json").read_text())
+    assert meta["seed"] == 5 and meta["mask_noise"]["model"] == "segmenter"
+    assert set(meta["mask_noise"]["params"]) >= {"boundary_px", "miss_rate", "spill_px", "lost_rate"}
+    seq = Sequence(a)  # still a valid sequence (frame 0 keeps its mask)
+    assert seq.has_mask(0)
+    with pytest.raises(FileExistsError):
+        corrupt_sequence_masks(src, a, seed=1)
+
+
+def test_lost_frames_write_no_mask_file(tmp_path):
+    src = _tiny_sequence(tmp_path / "src")
+    always = MaskNoiseRanges(lost_rate=(1.0, 1.0))
+    dst = corrupt_sequence_masks(src, tmp_path / "lost", seed=0, ranges=always)
+    assert sorted(p.name for p in (dst / "masks").iterdir()) == ["000000.png"]
+    meta = json.loads((dst / "meta.json").read_text())
+    assert meta["mask_noise"]["lost_frames"] == [f"{k:06d}" for k in range(1, 6)]
+
+
+@pytest.mark.slow
+def test_synth_mask_noise_changes_only_masks(tmp_path):
+    pytest.importorskip("bpy")
+    from uapose.render.synth import SynthSettings, synthesize
+
+    repo = Path(__file__).resolve().parents[1]
+    base = dict(mesh=str(repo / "assets" / "006_mustard_bottle" / "006_mustard_bottle.obj"), frames=5, refs=1,
+                width=160, height=120, distractors=0, quiet=True, max_texture=256, motion="hand", seed=4)
+    a = synthesize(SynthSettings(out=str(tmp_path / "a"), **base))
+    b = synthesize(SynthSettings(out=str(tmp_path / "b"), mask_noise="segmenter", **base))
+    for sub in ("rgb", "depth", "annotated_poses", "refs/masks", "refs/rgb"):
+        for p in sorted((a / sub).iterdir()):
+            assert (b / sub / p.name).read_bytes() == p.read_bytes(), p
+    meta = json.loads((b / "meta.json").read_text())["mask_noise"]
+    assert meta["model"] == "segmenter" and json.loads((a / "meta.json").read_text())["mask_noise"] == {"model": "none"}
+    lost = set(meta["lost_frames"])
+    assert (a / "masks" / "000000.png").is_file() and (b / "masks" / "000000.png").is_file()
+    differs = 0
+    for k in range(5):
+        name = f"{k:06d}.png"
+        assert (b / "masks" / name).is_file() == (f"{k:06d}" not in lost)
+        if (b / "masks" / name).is_file():
+            differs += (b / "masks" / name).read_bytes() != (a / "masks" / name).read_bytes()
+    assert differs >= 1
