@@ -41,6 +41,7 @@ class MaskTrackerSettings:
     chroma_bins: int = field(default=16, metadata={"help": "colour histogram bins of each chroma channel (Cr, Cb)"})
     learn_rate: float = field(default=0.3, metadata={"help": "weight of the newest accepted mask in the colour histograms"})
     anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
+    learn_rejected: float = field(default=1.0, metadata={"help": "pixels inside the prior but left out of the mask with colour log-odds below -this also teach the background (an occluder inside the projection); 0 = off"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
     depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
@@ -106,6 +107,7 @@ class ImageMaskTracker:
         self._obj_hist: np.ndarray | None = None
         self._bg_hist: np.ndarray | None = None
         self._obj_hist0: np.ndarray | None = None
+        self._colour: np.ndarray | None = None  # (H, W) float32 colour log-odds of the last estimate
         self._z: tuple[float, float] = (0.0, np.inf)
 
     # ------------------------------------------------------------------ models
@@ -146,7 +148,11 @@ class ImageMaskTracker:
         outside = cv2.distanceTransform(1 - crop, cv2.DIST_L2, 3)
         band = (outside > 2.5) & (outside <= s.band_px)
         if prior is not None:
-            band &= ~prior[y0:y1, x0:x1]
+            pr = prior[y0:y1, x0:x1]
+            band &= ~pr
+            if s.learn_rejected > 0 and self._colour is not None:
+                # what the colours clearly rejected inside the projection is most likely an occluder
+                band |= pr & (outside > 2.5) & (self._colour[y0:y1, x0:x1] < -s.learn_rejected)
         idx = self._colour_index(frame.rgb[y0:y1, x0:x1])
         ho, hb = self._histograms(idx, inner, band)
         if self._obj_hist is None or rate >= 1.0:
@@ -235,6 +241,8 @@ class ImageMaskTracker:
         score = llr[self._colour_index(rgb)].astype(np.float32)
         score = np.clip(score, -6.0, 6.0)
         colour = score.copy()
+        self._colour = np.zeros((h, w), np.float32)
+        self._colour[y0:y1, x0:x1] = colour
         score += np.float32(s.bias)
 
         pv = prev[y0:y1, x0:x1]
