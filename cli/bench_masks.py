@@ -28,6 +28,7 @@ class BenchMasksSettings:
     prior: Literal["gt", "none"] = field(default="gt", metadata={"help": "prior passed to the source: gt = perturbed ground-truth projection, none"})
     perturb_mm: float = field(default=5.0, metadata={"help": "translation error of the stand-in prior's pose (mm)"})
     perturb_deg: float = field(default=3.0, metadata={"help": "rotation error of the stand-in prior's pose (deg)"})
+    prior_depth: bool = field(default=True, metadata={"help": "pass the prior's rendered depth too (occluders in front of the object)"})
     frames: int = field(default=0, metadata={"help": "use only the first N frames of each sequence (0 = all)"})
     object: str = field(default="", metadata={"help": "object to follow in multi-object formats (YCB-Video)"})
     format: str = field(default="auto", metadata={"help": "sequence format (auto, spec, ycbv, ...)"})
@@ -58,7 +59,7 @@ def bench_one(path: str, s: BenchMasksSettings, tracker_settings) -> dict:
             raise SystemExit(f"bench-masks: {path}: --prior gt needs the ground-truth mesh (model/); use --prior none")
         prior = gt_prior_fn(load_mesh(model), s.perturb_mm, s.perturb_deg, s.seed)
     source = make_mask_source(s.source, tracker_settings)
-    res = track_sequence((seq[i] for i in range(n)), source, prior)
+    res = track_sequence((seq[i] for i in range(n)), source, prior, s.prior_depth)
     return {"seq": str(path), **res.summary()}
 
 

@@ -33,8 +33,12 @@ def perturb_pose(T: np.ndarray, center: np.ndarray, mm: float, deg: float, rng: 
     return out
 
 
-def gt_prior_fn(mesh, mm: float, deg: float, seed: int = 0, rasterizer=None) -> Callable[[Frame], np.ndarray | None]:
-    """A function frame -> (H, W) bool projection of ``mesh`` at the frame's perturbed ground-truth pose
+Prior = tuple[np.ndarray, np.ndarray]
+"""(mask (H, W) bool, depth (H, W) float32 metres) of a render at the predicted pose."""
+
+
+def gt_prior_fn(mesh, mm: float, deg: float, seed: int = 0, rasterizer=None) -> Callable[[Frame], Prior | None]:
+    """A function frame -> (mask, depth) of ``mesh`` rendered at the frame's perturbed ground-truth pose
     (None when the frame has no pose)."""
     if rasterizer is None:
         from ..raster import get_rasterizer
@@ -43,12 +47,13 @@ def gt_prior_fn(mesh, mm: float, deg: float, seed: int = 0, rasterizer=None) -> 
     rng = np.random.default_rng(seed)
     center = mesh.center
 
-    def prior(frame: Frame) -> np.ndarray | None:
+    def prior(frame: Frame) -> Prior | None:
         if frame.pose is None:
             return None
         T = perturb_pose(frame.pose, center, mm, deg, rng)
         h, w = frame.depth.shape
-        return rasterizer.render(mesh, frame.K, T[None], h, w, maps=()).mask[0]
+        r = rasterizer.render(mesh, frame.K, T[None], h, w, maps=())
+        return r.mask[0], r.depth[0]
 
     return prior
 
@@ -77,10 +82,11 @@ class TrackResult:
 
 
 def track_sequence(frames: Iterable[Frame], source: MaskSource,
-                   prior: Callable[[Frame], np.ndarray | None] | None = None) -> TrackResult:
+                   prior: Callable[[Frame], Prior | None] | None = None, prior_depth: bool = True) -> TrackResult:
     """Run ``source`` over ``frames`` given only the first frame's mask; score every later frame that has a mask.
 
-    ``prior(frame)`` supplies the prior (None: no prior); its time is not counted.
+    ``prior(frame)`` supplies the prior's mask and depth (None: no prior); its time is not counted.
+    ``prior_depth`` False passes the mask only.
     """
     it = iter(frames)
     f0 = next(it)
@@ -90,10 +96,11 @@ def track_sequence(frames: Iterable[Frame], source: MaskSource,
     out = TrackResult()
     for f in it:
         p = prior(f) if prior is not None else None
+        pm, pd = (None, None) if p is None else (p[0], p[1] if prior_depth else None)
         truth = f.mask
         given = Frame(f.rgb, f.depth, f.K, None, None, f.name)  # the source must not see the answer
         t = time.perf_counter()
-        m, info = source.mask(given, p)
+        m, info = source.mask(given, pm, pd)
         out.ms.append((time.perf_counter() - t) * 1000.0)
         out.names.append(f.name)
         out.iou.append(None if truth is None else mask_iou(m, truth))

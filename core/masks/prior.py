@@ -36,7 +36,9 @@ class PriorMaskSource:
         self._z = (float(np.percentile(z, 2)), float(np.percentile(z, 98)))
         self._prev = m
 
-    def mask(self, frame: Frame, prior: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+    def mask(self, frame: Frame, prior: np.ndarray | None = None,
+             prior_depth: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+        """The prior inside the depth band; ``prior_depth`` is not used (the old behaviour had none)."""
         t0 = time.perf_counter()
         if self._prev is None:
             raise RuntimeError("PriorMaskSource.mask: call start(frame0, mask0) first")

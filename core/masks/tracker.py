@@ -12,7 +12,11 @@ Per frame, on a crop around the previous mask and the prior (the predicted pose'
 3. **shape prior**: a clipped signed distance to the prior's boundary (and, more weakly, to the previous
    mask's), so the prior pulls where colour is ambiguous but does not override clear colour evidence:
    an occluding hand inside the projection is removed by its colour.
-4. the summed log-odds are thresholded, optionally refined by ``cv2.grabCut`` (its GMMs see colour
+4. **occluders in front** (when the loop also passes the prior's rendered depth): pixels whose reading lies
+   more than ``occluder_margin`` in front of the rendered object surface are something between camera and
+   object (a hand, a gripper finger) and are background whatever their colour; they also teach the
+   background colours.
+5. the summed log-odds are thresholded, optionally refined by ``cv2.grabCut`` (its GMMs see colour
    detail the histograms blur), cleaned morphologically, and only components touching the prior or the
    previous mask are kept.
 
@@ -42,6 +46,7 @@ class MaskTrackerSettings:
     learn_rate: float = field(default=0.3, metadata={"help": "weight of the newest accepted mask in the colour histograms"})
     anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
     learn_rejected: float = field(default=1.0, metadata={"help": "pixels inside the prior but left out of the mask with colour log-odds below -this also teach the background (an occluder inside the projection); 0 = off"})
+    occluder_margin: float = field(default=0.02, metadata={"help": "a reading this far (m) in front of the prior's rendered depth is an occluder (needs prior_depth)"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
     depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
@@ -126,7 +131,8 @@ class ImageMaskTracker:
         hb = np.bincount(idx[bg], minlength=n).astype(np.float64)
         return ho / max(ho.sum(), 1.0), hb / max(hb.sum(), 1.0)
 
-    def _learn(self, frame: Frame, mask: np.ndarray, rate: float, prior: np.ndarray | None = None) -> None:
+    def _learn(self, frame: Frame, mask: np.ndarray, rate: float, prior: np.ndarray | None = None,
+               occluder: np.ndarray | None = None) -> None:
         """Blend the colour histograms and reset the depth band from an accepted (H, W) bool mask.
 
         The background band leaves out the (H, W) bool ``prior``'s pixels: object parts the mask missed
@@ -153,6 +159,8 @@ class ImageMaskTracker:
             if s.learn_rejected > 0 and self._colour is not None:
                 # what the colours clearly rejected inside the projection is most likely an occluder
                 band |= pr & (outside > 2.5) & (self._colour[y0:y1, x0:x1] < -s.learn_rejected)
+        if occluder is not None:
+            band |= occluder[y0:y1, x0:x1] & (outside > 1.5)
         idx = self._colour_index(frame.rgb[y0:y1, x0:x1])
         ho, hb = self._histograms(idx, inner, band)
         if self._obj_hist is None or rate >= 1.0:
@@ -175,7 +183,8 @@ class ImageMaskTracker:
         self._learn(frame0, m, 1.0)
         self._prev = m
 
-    def mask(self, frame: Frame, prior: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+    def mask(self, frame: Frame, prior: np.ndarray | None = None,
+             prior_depth: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
         t0 = time.perf_counter()
         if self._prev is None:
             raise RuntimeError("ImageMaskTracker.mask: call start(frame0, mask0) first")
@@ -187,7 +196,14 @@ class ImageMaskTracker:
                 raise ValueError(f"prior: shape {prior.shape} does not match the frame {(h, w)}")
             if not prior.any():
                 prior = None  # the pose left the image: nothing to pull towards
-        est = self._estimate(frame, prior)
+        occluder = None
+        if prior_depth is not None and prior is not None:
+            prior_depth = np.asarray(prior_depth, np.float32)
+            if prior_depth.shape != (h, w):
+                raise ValueError(f"prior_depth: shape {prior_depth.shape} does not match the frame {(h, w)}")
+            d = frame.depth
+            occluder = prior & (d > 0) & (prior_depth > 0) & (d < prior_depth - s.occluder_margin)
+        est = self._estimate(frame, prior, occluder)
         prev_area = int(self._prev.sum())
         area = int(est.sum())
         ratio = area / max(prev_area, 1)
@@ -196,13 +212,15 @@ class ImageMaskTracker:
         if collapsed:
             if prior is not None:
                 out, fallback = prior & self._depth_ok(frame.depth), "prior"
+                if occluder is not None:
+                    out &= ~occluder
                 if not out.any():
                     out = prior
             else:
                 out, fallback = self._prev.copy(), "previous"
         else:
             out = est
-            self._learn(frame, out, s.learn_rate, prior)
+            self._learn(frame, out, s.learn_rate, prior, occluder)
         if out.any():
             self._prev = out
         info = MaskInfo(source=self.name, area=int(out.sum()), area_ratio=float(ratio), collapsed=collapsed,
@@ -217,7 +235,7 @@ class ImageMaskTracker:
         m = self.settings.depth_margin
         return (depth <= 0) | ((depth > lo - m) & (depth < hi + m))
 
-    def _estimate(self, frame: Frame, prior: np.ndarray | None) -> np.ndarray:
+    def _estimate(self, frame: Frame, prior: np.ndarray | None, occluder: np.ndarray | None = None) -> np.ndarray:
         """(H, W) bool estimate from colour, depth and the shape priors (before the collapse check)."""
         s = self.settings
         h, w = frame.depth.shape
@@ -252,6 +270,8 @@ class ImageMaskTracker:
             pr = prior[y0:y1, x0:x1]
             score += np.float32(s.prior_weight) * np.clip(_signed_distance(pr) / s.prior_ramp_px, -1.0, 1.0)
         depth_ok = self._depth_ok(depth)
+        if occluder is not None:
+            depth_ok &= ~occluder[y0:y1, x0:x1]  # in front of the object surface: not the object
         anchor = pr if prior is not None else pv
         if s.segment_weight > 0:
             vote = self._segment_vote(depth, depth_ok, anchor)
