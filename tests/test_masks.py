@@ -99,6 +99,30 @@ def test_tracker_rejects_a_similarly_deep_occluder_of_another_colour(rng):
         assert (p & hidden).sum() > 0.9 * hidden.sum()
 
 
+def test_prior_depth_rejects_an_occluder_of_the_object_colour(rng):
+    """A fingertip coloured like the object, 2.5 cm in front of it, inside its outline: neither colour nor the
+    depth band nor the outline can tell them apart; the rendered depth of the prior can."""
+
+    def frame(obj, tip):
+        f = scene(obj, rng)
+        rgb, depth = f.rgb.copy(), f.depth.copy()
+        rgb[tip] = (220, 190, 40)  # the object's yellow
+        depth[tip] = 0.575
+        return Frame(rgb, depth, K)
+
+    results = {}
+    for use_depth in (False, True):
+        tracker = ImageMaskTracker()
+        tracker.start(frame(ellipse(50, 60), ellipse(50, 60, 7, 7)), ellipse(50, 60) & ~ellipse(50, 60, 7, 7))
+        for k in range(1, 5):
+            full, tip = ellipse(50 + 3 * k, 60), ellipse(50 + 3 * k, 60, 7, 7)
+            rendered = np.where(full, 0.6, 0.0).astype(np.float32)  # the object's surface at the prior
+            m, _ = tracker.mask(frame(full, tip), full, rendered if use_depth else None)
+        results[use_depth] = (m & tip).sum() / tip.sum(), mask_iou(m, full & ~tip)
+    assert results[True][0] < 0.05 and results[True][1] > 0.9
+    assert results[False][0] > 0.5  # not vacuous: without the depth the tip is taken for the object
+
+
 def test_collapse_is_flagged_and_falls_back(rng):
     obj = ellipse(50, 60)
     tracker = ImageMaskTracker()
