@@ -142,15 +142,23 @@ def test_collapse_is_flagged_and_falls_back(rng):
 
 
 def test_collapse_on_growth(rng):
+    """The object's area jumps 15x in one frame (a far larger object of the same colours and depth takes its
+    place): the estimate grows past 3x the previous area, is flagged and replaced by the previous mask."""
     obj = ellipse(50, 60, 10, 8)
     tracker = ImageMaskTracker()
     tracker.start(scene(obj, rng), obj)
-    big = ellipse(60, 60, 40, 30)  # 15x the area in one frame
+    big = ellipse(60, 60, 40, 30)
     m, info = tracker.mask(scene(big, rng), None)
-    if info.collapsed:  # the tracker may not follow the jump at all (no prior says where it went) ...
-        assert info.fallback == "previous" and np.array_equal(m, obj)
-    else:  # ... but if its estimate was accepted, the area change must be within the ratio
-        assert 1 / 3 <= info.area_ratio <= 3
+    assert info.collapsed and info.fallback == "previous"
+    assert info.area_ratio > 3.0
+    assert np.array_equal(m, obj)
+    # a prior there instead: the fallback is the prior (inside the depth band, which the big object fills)
+    tracker = ImageMaskTracker()
+    tracker.start(scene(obj, rng), obj)
+    prior = ellipse(52, 60, 10, 8)
+    m, info = tracker.mask(scene(big, rng), prior)
+    assert info.collapsed and info.fallback == "prior" and info.area_ratio > 3.0
+    assert np.array_equal(m, prior)
 
 
 @pytest.mark.parametrize("source", [ImageMaskTracker, PriorMaskSource])
