@@ -8,7 +8,7 @@
 """
 
 from .base import MaskInfo, MaskSource, check_first_mask, mask_iou
-from .prior import PriorMaskSource
+from .prior import PriorMaskSource, render_prior
 from .tracker import ImageMaskTracker, MaskTrackerSettings
 
 SOURCES = {"tracker": ImageMaskTracker, "prior": PriorMaskSource}
@@ -24,4 +24,4 @@ def make_mask_source(name: str, settings: MaskTrackerSettings | None = None) -> 
 
 
 __all__ = ["ImageMaskTracker", "MaskInfo", "MaskSource", "MaskTrackerSettings", "PriorMaskSource", "SOURCES",
-           "check_first_mask", "make_mask_source", "mask_iou"]
+           "check_first_mask", "make_mask_source", "mask_iou", "render_prior"]

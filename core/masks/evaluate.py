@@ -16,6 +16,7 @@ import numpy as np
 from ..se3 import so3_exp
 from ..sequence import Frame
 from .base import MaskSource, mask_iou
+from .prior import render_prior
 
 
 def perturb_pose(T: np.ndarray, center: np.ndarray, mm: float, deg: float, rng: np.random.Generator) -> np.ndarray:
@@ -52,8 +53,7 @@ def gt_prior_fn(mesh, mm: float, deg: float, seed: int = 0, rasterizer=None) -> 
             return None
         T = perturb_pose(frame.pose, center, mm, deg, rng)
         h, w = frame.depth.shape
-        r = rasterizer.render(mesh, frame.K, T[None], h, w, maps=())
-        return r.mask[0], r.depth[0]
+        return render_prior(mesh, frame.K, T, h, w, rasterizer)
 
     return prior
 

@@ -17,6 +17,18 @@ from ..sequence import Frame
 from .base import MaskInfo, check_first_mask
 
 
+def render_prior(mesh, K: np.ndarray, pose: np.ndarray, height: int, width: int,
+                 rasterizer=None) -> tuple[np.ndarray, np.ndarray]:
+    """The prior a loop passes to :meth:`MaskSource.mask`: (mask (H, W) bool, depth (H, W) float32 metres,
+    0 outside) of ``mesh`` rendered at the (4, 4) object-to-camera ``pose`` with intrinsics ``K``."""
+    if rasterizer is None:
+        from ..raster import get_rasterizer
+
+        rasterizer = get_rasterizer()
+    r = rasterizer.render(mesh, K, np.asarray(pose, dtype=np.float64)[None], height, width, maps=())
+    return r.mask[0], r.depth[0]
+
+
 class PriorMaskSource:
     """:class:`~.base.MaskSource` returning the prior dilated by ``dilate_px`` inside the object's depth band."""
 

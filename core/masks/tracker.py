@@ -201,8 +201,12 @@ class ImageMaskTracker:
             prior_depth = np.asarray(prior_depth, np.float32)
             if prior_depth.shape != (h, w):
                 raise ValueError(f"prior_depth: shape {prior_depth.shape} does not match the frame {(h, w)}")
-            d = frame.depth
-            occluder = prior & (d > 0) & (prior_depth > 0) & (d < prior_depth - s.occluder_margin)
+            occluder = np.zeros((h, w), bool)
+            box = _bbox(prior)  # only where the prior is: the full-frame comparison cost ~2 ms
+            assert box is not None
+            y0, y1, x0, x1 = box
+            d, pd = frame.depth[y0:y1, x0:x1], prior_depth[y0:y1, x0:x1]
+            occluder[y0:y1, x0:x1] = prior[y0:y1, x0:x1] & (d > 0) & (pd > 0) & (d < pd - s.occluder_margin)
         est = self._estimate(frame, prior, occluder)
         prev_area = int(self._prev.sum())
         area = int(est.sum())
