@@ -7,7 +7,7 @@ Per frame, on a crop around the previous mask and the prior (the predicted pose'
    The surroundings' histogram is learned in a band just outside the mask, which is where a hand or a
    gripper holding the object appears, so their colours count against the object.
 2. **depth**: pixels with a reading outside the object's depth band (the previous mask's robust depth
-   range, widened by a margin for motion) are background whatever their colour; this cuts the table,
+   range, joined with the prior's rendered depth range when given, widened by a margin for motion) are background whatever their colour; this cuts the table,
    the wall and clutter of similar colour.
 3. **shape prior**: a clipped signed distance to the prior's boundary (and, more weakly, to the previous
    mask's), so the prior pulls where colour is ambiguous but does not override clear colour evidence:
@@ -113,7 +113,8 @@ class ImageMaskTracker:
         self._bg_hist: np.ndarray | None = None
         self._obj_hist0: np.ndarray | None = None
         self._colour: np.ndarray | None = None  # (H, W) float32 colour log-odds of the last estimate
-        self._z: tuple[float, float] = (0.0, np.inf)
+        self._z: tuple[float, float] = (0.0, np.inf)  # the last accepted mask's depth range (m)
+        self._z_now = self._z  # this frame's band: with the prior's depth, the union with its range
 
     # ------------------------------------------------------------------ models
 
@@ -197,6 +198,7 @@ class ImageMaskTracker:
             if not prior.any():
                 prior = None  # the pose left the image: nothing to pull towards
         occluder = None
+        self._z_now = self._z
         if prior_depth is not None and prior is not None:
             prior_depth = np.asarray(prior_depth, np.float32)
             if prior_depth.shape != (h, w):
@@ -207,6 +209,11 @@ class ImageMaskTracker:
             y0, y1, x0, x1 = box
             d, pd = frame.depth[y0:y1, x0:x1], prior_depth[y0:y1, x0:x1]
             occluder[y0:y1, x0:x1] = prior[y0:y1, x0:x1] & (d > 0) & (pd > 0) & (d < pd - s.occluder_margin)
+            # The predicted pose says where the whole object is, the previous mask only where its visible
+            # part was: an object coming out from behind a hand at another depth needs the union.
+            z = pd[prior[y0:y1, x0:x1] & (pd > 0)]
+            if z.size:
+                self._z_now = (min(self._z[0], float(z.min())), max(self._z[1], float(z.max())))
         est = self._estimate(frame, prior, occluder)
         prev_area = int(self._prev.sum())
         area = int(est.sum())
@@ -235,7 +242,7 @@ class ImageMaskTracker:
 
     def _depth_ok(self, depth: np.ndarray) -> np.ndarray:
         """(same shape) bool: no reading, or a reading inside the object's widened depth band."""
-        lo, hi = self._z
+        lo, hi = self._z_now
         m = self.settings.depth_margin
         return (depth <= 0) | ((depth > lo - m) & (depth < hi + m))
 
