@@ -1,0 +1,374 @@
+"""``ImageMaskTracker``: a weight-free object mask tracker from colour and depth evidence.
+
+Per frame, on a crop around the previous mask and the prior (the predicted pose's projection):
+
+1. **colour**: log-likelihood ratio of two colour histograms (object vs. its surroundings), learned from
+   frame 0's mask and blended with each accepted mask (lighting and white balance drift over a video).
+   The surroundings' histogram is learned in a band just outside the mask, which is where a hand or a
+   gripper holding the object appears, so their colours count against the object.
+2. **depth**: pixels with a reading outside the object's depth band (the previous mask's robust depth
+   range, joined with the prior's rendered depth range when given, widened by a margin for motion) are background whatever their colour; this cuts the table,
+   the wall and clutter of similar colour.
+3. **shape prior**: a clipped signed distance to the prior's boundary (and, more weakly, to the previous
+   mask's), so the prior pulls where colour is ambiguous but does not override clear colour evidence:
+   an occluding hand inside the projection is removed by its colour.
+4. **occluders in front** (when the loop also passes the prior's rendered depth): pixels whose reading lies
+   more than ``occluder_margin`` in front of the rendered object surface are something between camera and
+   object (a hand, a gripper finger) and are background whatever their colour; they also teach the
+   background colours.
+5. the summed log-odds are thresholded, optionally refined by ``cv2.grabCut`` (its GMMs see colour
+   detail the histograms blur), cleaned morphologically, and only components touching the prior or the
+   previous mask are kept.
+
+Collapse: when the estimate's area changes more than ``collapse_ratio`` times from the previous accepted
+mask in one frame, the estimate is rejected, ``MaskInfo.collapsed`` is set and the prior (depth-checked)
+or, without a prior, the previous mask is returned; the colour models are not updated from it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..sequence import Frame
+from .base import MaskInfo, check_first_mask
+
+
+@dataclass
+class MaskTrackerSettings:
+    """Settings of :class:`ImageMaskTracker` (one field, one option)."""
+
+    luma_bins: int = field(default=8, metadata={"help": "colour histogram bins of luma Y (coarse: shading changes Y most)"})
+    chroma_bins: int = field(default=16, metadata={"help": "colour histogram bins of each chroma channel (Cr, Cb)"})
+    learn_rate: float = field(default=0.3, metadata={"help": "weight of the newest accepted mask in the colour histograms"})
+    anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
+    learn_rejected: float = field(default=1.0, metadata={"help": "pixels inside the prior but left out of the mask with colour log-odds below -this also teach the background (an occluder inside the projection); 0 = off"})
+    occluder_margin: float = field(default=0.02, metadata={"help": "a reading this far (m) in front of the prior's rendered depth is an occluder (needs prior_depth)"})
+    margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
+    band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
+    depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
+    prior_weight: float = field(default=2.0, metadata={"help": "log-odds the prior adds deep inside it (and removes far outside)"})
+    prior_ramp_px: float = field(default=8.0, metadata={"help": "distance from the prior's boundary over which its log-odds ramp up (pixels)"})
+    previous_weight: float = field(default=1.0, metadata={"help": "log-odds of the previous mask (used like the prior, weaker: the object moved)"})
+    previous_ramp_px: float = field(default=12.0, metadata={"help": "ramp of the previous mask's log-odds (pixels)"})
+    segment_weight: float = field(default=2.0, metadata={"help": "log-odds of depth-continuous segments mostly inside (+) or outside (-) the prior"})
+    segment_gate: float = field(default=3.0, metadata={"help": "no positive segment vote where the colour log-odds are below -this (a hand touching the object shares its surface)"})
+    depth_edge: float = field(default=0.01, metadata={"help": "depth step (m) between neighbouring pixels that separates two surfaces"})
+    fill_holes: bool = field(default=True, metadata={"help": "fill holes enclosed by the mask whose depth fits the object (occluders enter from outside)"})
+    bias: float = field(default=0.0, metadata={"help": "log-odds added everywhere (positive grows masks)"})
+    grabcut_iters: int = field(default=0, metadata={"help": "cv2.grabCut iterations refining the likelihood mask (0 = off)"})
+    grabcut_scale: float = field(default=0.5, metadata={"help": "grabCut runs on the crop resized by this factor (its cost grows with the pixels)"})
+    smooth_px: int = field(default=2, metadata={"help": "radius of the morphological open/close that removes speckle (0 = off)"})
+    collapse_ratio: float = field(default=3.0, metadata={"help": "area change (either way) in one frame that counts as a collapse"})
+    max_first_fraction: float = field(default=0.9, metadata={"help": "a first mask covering more of the image than this is refused"})
+
+
+def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) half-open box of the True pixels of an (H, W) bool mask, None when empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _signed_distance(mask: np.ndarray) -> np.ndarray:
+    """(h, w) float32 distance in pixels to the boundary of an (h, w) bool mask: > 0 inside, < 0 outside."""
+    m = mask.astype(np.uint8)
+    inside = cv2.distanceTransform(m, cv2.DIST_L2, 3)
+    outside = cv2.distanceTransform(1 - m, cv2.DIST_L2, 3)
+    return inside - outside
+
+
+def _disk(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+class ImageMaskTracker:
+    """Weight-free :class:`~.base.MaskSource`: colour histograms + depth band + shape prior (module docstring)."""
+
+    name = "tracker"
+
+    def __init__(self, settings: MaskTrackerSettings | None = None) -> None:
+        self.settings = settings or MaskTrackerSettings()
+        s = self.settings
+        for name in ("luma_bins", "chroma_bins"):
+            b = getattr(s, name)
+            if b < 2 or 256 % b:
+                raise ValueError(f"{name}: must divide 256 and be >= 2, got {b}")
+        if not 0.1 <= s.grabcut_scale <= 1.0:
+            raise ValueError(f"grabcut_scale: must be in [0.1, 1], got {s.grabcut_scale}")
+        if not 0.0 <= s.learn_rate <= 1.0:
+            raise ValueError(f"learn_rate: must be in [0, 1], got {s.learn_rate}")
+        if s.collapse_ratio <= 1.0:
+            raise ValueError(f"collapse_ratio: must be > 1, got {s.collapse_ratio}")
+        self._shift_y = int(np.log2(256 // s.luma_bins))
+        self._shift_c = int(np.log2(256 // s.chroma_bins))
+        self._n_bins = s.luma_bins * s.chroma_bins ** 2
+        self._prev: np.ndarray | None = None
+        self._obj_hist: np.ndarray | None = None
+        self._bg_hist: np.ndarray | None = None
+        self._obj_hist0: np.ndarray | None = None
+        self._colour: np.ndarray | None = None  # (H, W) float32 colour log-odds of the last estimate
+        self._z: tuple[float, float] = (0.0, np.inf)  # the last accepted mask's depth range (m)
+        self._z_now = self._z  # this frame's band: with the prior's depth, the union with its range
+
+    # ------------------------------------------------------------------ models
+
+    def _colour_index(self, rgb: np.ndarray) -> np.ndarray:
+        """(h, w) int32 histogram bin of each pixel of an (h, w, 3) uint8 RGB image (YCrCb bins)."""
+        ycc = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YCrCb)
+        b = self.settings.chroma_bins
+        y = (ycc[..., 0] >> self._shift_y).astype(np.int32)
+        return (y * b + (ycc[..., 1] >> self._shift_c)) * b + (ycc[..., 2] >> self._shift_c)
+
+    def _histograms(self, idx: np.ndarray, obj: np.ndarray, bg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised (bins^3,) histograms of the object and background pixels of one frame."""
+        n = self._n_bins
+        ho = np.bincount(idx[obj], minlength=n).astype(np.float64)
+        hb = np.bincount(idx[bg], minlength=n).astype(np.float64)
+        return ho / max(ho.sum(), 1.0), hb / max(hb.sum(), 1.0)
+
+    def _learn(self, frame: Frame, mask: np.ndarray, rate: float, prior: np.ndarray | None = None,
+               occluder: np.ndarray | None = None) -> None:
+        """Blend the colour histograms and reset the depth band from an accepted (H, W) bool mask.
+
+        The background band leaves out the (H, W) bool ``prior``'s pixels: object parts the mask missed
+        lie there, and learning them as background would make the miss grow frame by frame.
+        """
+        s = self.settings
+        box = _bbox(mask)
+        assert box is not None
+        h, w = mask.shape
+        y0, y1, x0, x1 = box
+        m = s.band_px + 2
+        y0, y1, x0, x1 = max(y0 - m, 0), min(y1 + m, h), max(x0 - m, 0), min(x1 + m, w)
+        crop = mask[y0:y1, x0:x1].astype(np.uint8)
+        # Object colours from slightly inside the mask (its edge pixels mix with the background),
+        # background colours from a band outside it (a holding hand or gripper is there).
+        inner = cv2.erode(crop, _disk(1)) > 0
+        if inner.sum() < 0.3 * crop.sum():
+            inner = crop > 0
+        outside = cv2.distanceTransform(1 - crop, cv2.DIST_L2, 3)
+        band = (outside > 2.5) & (outside <= s.band_px)
+        if prior is not None:
+            pr = prior[y0:y1, x0:x1]
+            band &= ~pr
+            if s.learn_rejected > 0 and self._colour is not None:
+                # what the colours clearly rejected inside the projection is most likely an occluder
+                band |= pr & (outside > 2.5) & (self._colour[y0:y1, x0:x1] < -s.learn_rejected)
+        if occluder is not None:
+            band |= occluder[y0:y1, x0:x1] & (outside > 1.5)
+        idx = self._colour_index(frame.rgb[y0:y1, x0:x1])
+        ho, hb = self._histograms(idx, inner, band)
+        if self._obj_hist is None or rate >= 1.0:
+            self._obj_hist, self._bg_hist = ho, hb
+            self._obj_hist0 = ho
+        else:
+            self._obj_hist = (1 - rate) * self._obj_hist + rate * ho
+            self._bg_hist = (1 - rate) * self._bg_hist + rate * hb
+        z = frame.depth[mask]
+        z = z[z > 0]
+        if z.size >= 20:
+            lo, hi = np.percentile(z, [2.0, 98.0])
+            self._z = (float(lo), float(hi))
+
+    # ------------------------------------------------------------------ the interface
+
+    def start(self, frame0: Frame, mask0: np.ndarray) -> None:
+        m = check_first_mask(frame0, mask0, self.settings.max_first_fraction)
+        self._obj_hist = self._bg_hist = None
+        self._learn(frame0, m, 1.0)
+        self._prev = m
+
+    def mask(self, frame: Frame, prior: np.ndarray | None = None,
+             prior_depth: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+        t0 = time.perf_counter()
+        if self._prev is None:
+            raise RuntimeError("ImageMaskTracker.mask: call start(frame0, mask0) first")
+        s = self.settings
+        h, w = frame.depth.shape
+        if prior is not None:
+            prior = np.asarray(prior, bool)
+            if prior.shape != (h, w):
+                raise ValueError(f"prior: shape {prior.shape} does not match the frame {(h, w)}")
+            if not prior.any():
+                prior = None  # the pose left the image: nothing to pull towards
+        occluder = None
+        self._z_now = self._z
+        if prior_depth is not None and prior is not None:
+            prior_depth = np.asarray(prior_depth, np.float32)
+            if prior_depth.shape != (h, w):
+                raise ValueError(f"prior_depth: shape {prior_depth.shape} does not match the frame {(h, w)}")
+            occluder = np.zeros((h, w), bool)
+            box = _bbox(prior)  # only where the prior is: the full-frame comparison cost ~2 ms
+            assert box is not None
+            y0, y1, x0, x1 = box
+            d, pd = frame.depth[y0:y1, x0:x1], prior_depth[y0:y1, x0:x1]
+            occluder[y0:y1, x0:x1] = prior[y0:y1, x0:x1] & (d > 0) & (pd > 0) & (d < pd - s.occluder_margin)
+            # The predicted pose says where the whole object is, the previous mask only where its visible
+            # part was: an object coming out from behind a hand at another depth needs the union.
+            z = pd[prior[y0:y1, x0:x1] & (pd > 0)]
+            if z.size:
+                self._z_now = (min(self._z[0], float(z.min())), max(self._z[1], float(z.max())))
+        est = self._estimate(frame, prior, occluder)
+        prev_area = int(self._prev.sum())
+        area = int(est.sum())
+        ratio = area / max(prev_area, 1)
+        collapsed = area == 0 or ratio > s.collapse_ratio or ratio < 1.0 / s.collapse_ratio
+        fallback = None
+        if collapsed:
+            if prior is not None:
+                out, fallback = prior & self._depth_ok(frame.depth), "prior"
+                if occluder is not None:
+                    out &= ~occluder
+                if not out.any():
+                    out = prior
+            else:
+                out, fallback = self._prev.copy(), "previous"
+        else:
+            out = est
+            self._learn(frame, out, s.learn_rate, prior, occluder)
+        if out.any():
+            self._prev = out
+        info = MaskInfo(source=self.name, area=int(out.sum()), area_ratio=float(ratio), collapsed=collapsed,
+                        fallback=fallback, ms=(time.perf_counter() - t0) * 1000.0)
+        return out, info
+
+    # ------------------------------------------------------------------ one estimate
+
+    def _depth_ok(self, depth: np.ndarray) -> np.ndarray:
+        """(same shape) bool: no reading, or a reading inside the object's widened depth band."""
+        lo, hi = self._z_now
+        m = self.settings.depth_margin
+        return (depth <= 0) | ((depth > lo - m) & (depth < hi + m))
+
+    def _estimate(self, frame: Frame, prior: np.ndarray | None, occluder: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) bool estimate from colour, depth and the shape priors (before the collapse check)."""
+        s = self.settings
+        h, w = frame.depth.shape
+        prev = self._prev
+        assert prev is not None and self._obj_hist is not None and self._bg_hist is not None
+        support = prev if prior is None else prev | prior
+        box = _bbox(support)
+        assert box is not None
+        y0, y1, x0, x1 = box
+        m = s.margin_px + int(0.15 * max(y1 - y0, x1 - x0))  # larger objects move more pixels
+        y0, y1, x0, x1 = max(y0 - m, 0), min(y1 + m, h), max(x0 - m, 0), min(x1 + m, w)
+        rgb = frame.rgb[y0:y1, x0:x1]
+        depth = frame.depth[y0:y1, x0:x1]
+
+        # Colour log-likelihood ratio; the floor stands for colours never seen on either side.
+        eps = 1e-4
+        # Frame 0's object colours are the only ones known to be right: a hand that once leaked into the
+        # mask would otherwise teach the running histogram its colours and stay.
+        obj = s.anchor_weight * self._obj_hist0 + (1.0 - s.anchor_weight) * self._obj_hist
+        llr = np.log(obj + eps) - np.log(self._bg_hist + eps)
+        score = llr[self._colour_index(rgb)].astype(np.float32)
+        score = np.clip(score, -6.0, 6.0)
+        colour = score.copy()
+        self._colour = np.zeros((h, w), np.float32)
+        self._colour[y0:y1, x0:x1] = colour
+        score += np.float32(s.bias)
+
+        pv = prev[y0:y1, x0:x1]
+        ramp = np.clip(_signed_distance(pv) / s.previous_ramp_px, -1.0, 1.0)
+        score += np.float32(s.previous_weight if prior is None else 0.5 * s.previous_weight) * ramp
+        if prior is not None:
+            pr = prior[y0:y1, x0:x1]
+            score += np.float32(s.prior_weight) * np.clip(_signed_distance(pr) / s.prior_ramp_px, -1.0, 1.0)
+        depth_ok = self._depth_ok(depth)
+        if occluder is not None:
+            depth_ok &= ~occluder[y0:y1, x0:x1]  # in front of the object surface: not the object
+        anchor = pr if prior is not None else pv
+        if s.segment_weight > 0:
+            vote = self._segment_vote(depth, depth_ok, anchor)
+            vote[(vote > 0) & (colour < -s.segment_gate)] = 0.0
+            score += np.float32(s.segment_weight) * vote
+        fg = (score > 0) & depth_ok
+
+        if s.grabcut_iters > 0 and fg.any() and (~fg).any():
+            fg = self._grabcut(rgb, score, fg, depth_ok)
+
+        u8 = fg.astype(np.uint8)
+        if s.smooth_px > 0:
+            k = _disk(s.smooth_px)
+            u8 = cv2.morphologyEx(cv2.morphologyEx(u8, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k)
+        # Keep the components that overlap where the object should be (prior, else previous mask).
+        n, labels = cv2.connectedComponents(u8, connectivity=8)
+        if n > 2:
+            hits = np.bincount(labels[anchor & (u8 > 0)], minlength=n)
+            hits[0] = 0
+            keep = hits > 0.02 * max(int(hits.sum()), 1)
+            u8 = keep[labels].astype(np.uint8)
+        if s.fill_holes and u8.any():
+            u8 = u8 | (self._holes(u8) & depth_ok)
+        out = np.zeros((h, w), bool)
+        out[y0:y1, x0:x1] = u8 > 0
+        return out
+
+    @staticmethod
+    def _holes(u8: np.ndarray) -> np.ndarray:
+        """(h, w) bool background pixels of the (h, w) uint8 mask that the crop border cannot reach."""
+        bg = (u8 == 0).astype(np.uint8)
+        n, labels = cv2.connectedComponents(bg, connectivity=4)
+        border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+        hole = np.ones(n, bool)
+        hole[border] = False
+        hole[0] = False  # label 0 is the mask itself
+        return hole[labels]
+
+    def _segment_vote(self, depth: np.ndarray, depth_ok: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+        """(h, w) float32 in {-1, 0, 1}: +1 on depth-continuous segments mostly inside ``anchor``, -1 on
+        those mostly outside, 0 elsewhere (no reading, depth edges, small segments).
+
+        A surface is one segment when no step larger than ``depth_edge`` separates neighbouring pixels;
+        the table behind a held object, or a box beside it, is cut off by the step, whatever its colour.
+        """
+        valid = depth > 0
+        edge = np.zeros(depth.shape, bool)
+        step = np.abs(np.diff(depth, axis=1)) > self.settings.depth_edge
+        edge[:, 1:] |= step
+        edge[:, :-1] |= step
+        step = np.abs(np.diff(depth, axis=0)) > self.settings.depth_edge
+        edge[1:] |= step
+        edge[:-1] |= step
+        cont = (valid & depth_ok & ~edge).astype(np.uint8)
+        n, labels = cv2.connectedComponents(cont, connectivity=4)
+        if n <= 1:
+            return np.zeros(depth.shape, np.float32)
+        size = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
+        inside = np.bincount(labels[anchor], minlength=n).astype(np.float64)
+        frac = inside / np.maximum(size, 1.0)
+        vote = np.where(frac > 0.5, 1.0, np.where(frac < 0.2, -1.0, 0.0)).astype(np.float32)
+        vote[(size < 30)] = 0.0
+        vote[0] = 0.0  # label 0: no reading, edges, outside the depth band
+        return vote[labels]
+
+    def _grabcut(self, rgb: np.ndarray, score: np.ndarray, fg: np.ndarray, depth_ok: np.ndarray) -> np.ndarray:
+        """(h, w) bool: ``cv2.grabCut`` seeded with the likelihood mask ``fg`` on the resized crop.
+
+        Confident log-odds (|score| > 4) and depth-rejected pixels are fixed labels; the rest are "probable".
+        """
+        s = self.settings
+        h, w = fg.shape
+        gc = np.where(fg, cv2.GC_PR_FGD, cv2.GC_PR_BGD).astype(np.uint8)
+        gc[score > 4.0] = cv2.GC_FGD
+        gc[(score < -4.0) | ~depth_ok] = cv2.GC_BGD
+        img = np.ascontiguousarray(rgb[..., ::-1])
+        if s.grabcut_scale < 1.0:
+            size = (max(int(round(w * s.grabcut_scale)), 8), max(int(round(h * s.grabcut_scale)), 8))
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+            gc = cv2.resize(gc, size, interpolation=cv2.INTER_NEAREST)
+        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        try:
+            cv2.grabCut(img, gc, None, bgd, fgd, s.grabcut_iters, cv2.GC_INIT_WITH_MASK)
+        except cv2.error:
+            return fg  # a degenerate GMM (too few pixels on one side): keep the likelihood mask
+        out = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
+        if out.shape != (h, w):
+            out = cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST)
+        return (out > 0) & depth_ok
