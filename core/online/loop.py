@@ -46,13 +46,14 @@ from .sampling import geodesic_sample, uncertainty_aware_sample
 from .settings import OnlineSettings, RunSettings
 
 CSV_COLUMNS = FRAME_COLUMNS + ("name", "pose_ms", "rebuild_ms", "triggered", "pool_size", "model_version",
-                               "low_confidence", "status", "reason", "ambiguous")
+                               "low_confidence", "status", "reason", "ambiguous", "mask_source")
 """frames.csv: the RUN layout's columns first, then the loop's own (readers ignore extra columns).
 
 ``status``: ``ok``, ``low_confidence`` (the pose failed the uncertainty filters) or ``failed:<reason>``
 (``unreadable``, ``no_mask``, ``empty_mask``, ``full_mask``, ``no_depth``, ``pose_engine``); ``reason`` the detail.
 ``ambiguous`` (1/0): the frame could not tell the pose from a 180-degree flip (``core/pose/flips.py``); such a
-usable, confident frame has status ``ambiguous`` (SPEC section 9)."""
+usable, confident frame has status ``ambiguous`` (SPEC section 9). ``mask_source``: where the frame's mask came
+from (``given``, ``tracker``, ``prior``; ``+collapsed`` when the source's estimate collapsed and was replaced)."""
 
 FULL_MASK_FRACTION = 0.95
 """A mask covering at least this fraction of the image is a failed segmentation, not an object."""
@@ -99,6 +100,8 @@ class FrameRecord:
     """A 180-degree flip fits as well and appearance could not tell (``core/pose/flips.py``)."""
     reason: str = ""
     """Why a failed frame failed (empty for a usable frame)."""
+    mask_source: str = "given"
+    """Where the frame's object mask came from (``given``, ``tracker``, ``prior``, ``+collapsed``)."""
 
     @classmethod
     def from_row(cls, row: dict, pose: np.ndarray) -> "FrameRecord":
@@ -117,7 +120,7 @@ class FrameRecord:
                    pool_size=int(f("pool_size")) if f("pool_size") == f("pool_size") else 0, triggered=b("triggered"),
                    rebuilt=b("rebuilt"), model_version=int(f("model_version")) if f("model_version") == f("model_version") else 0,
                    ms=f("ms"), pose_ms=f("pose_ms"), rebuild_ms=f("rebuild_ms"), reason=str(row.get("reason", "") or ""),
-                   ambiguous=b("ambiguous"))
+                   ambiguous=b("ambiguous"), mask_source=str(row.get("mask_source", "given") or "given"))
 
     def csv_row(self) -> dict:
         return {
@@ -127,7 +130,7 @@ class FrameRecord:
             "pose_ms": f"{self.pose_ms:.2f}", "rebuild_ms": f"{self.rebuild_ms:.1f}", "triggered": int(self.triggered),
             "pool_size": self.pool_size, "model_version": self.model_version,
             "low_confidence": int(self.low_confidence), "status": self.status, "reason": self.reason,
-            "ambiguous": int(self.ambiguous),
+            "ambiguous": int(self.ambiguous), "mask_source": self.mask_source,
         }
 
 
@@ -163,32 +166,6 @@ def first_frame_pose(frame: Frame) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = np.median(pts, axis=0)
     return T
-
-
-def projected_mask(mesh: ObjectMesh, K: np.ndarray, pose: np.ndarray, depth: np.ndarray, rasterizer=None,
-                   dilate_px: int = 7, depth_margin: float = 0.03) -> np.ndarray:
-    """(H, W) bool object mask for a frame that has none: the model's projection at the previous pose.
-
-    SPEC section 5: where only the first mask exists, later masks come from the tracked model's
-    projection checked against depth. The projection is dilated (the object moved a little since)
-    and keeps only pixels whose depth lies within ``depth_margin`` of the rendered depth range.
-    """
-    import cv2
-
-    if rasterizer is None:
-        from ..raster import get_rasterizer
-
-        rasterizer = get_rasterizer()
-    h, w = depth.shape
-    r = rasterizer.render(mesh, K, np.asarray(pose)[None], h, w, maps=())
-    m = r.mask[0]
-    if not m.any():
-        return m
-    z = r.depth[0][m]
-    k = np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8)
-    grown = cv2.dilate(m.astype(np.uint8), k) > 0
-    ok = (depth > z.min() - depth_margin) & (depth < z.max() + depth_margin)
-    return grown & ok
 
 
 def _result_fields(result) -> tuple[np.ndarray, float, float, float, bool, str]:
@@ -391,6 +368,11 @@ class OnlineRunner:
         self._csv: FramesCsvWriter | None = None
         self._loader = None
         self._ahead = None
+        self._masks = None  # the mask source (core/masks), made when a frame first needs one
+        self._mask_anchor: Frame | None = None
+        self._masks_tracking = False
+        self.mask_sources: dict[str, int] = {}
+        """Frames whose mask came from each source (summary)."""
         self._prepared = False
         self._closed = False
         self.status = "created"
@@ -637,8 +619,9 @@ class OnlineRunner:
             frame = self._load(i)
         except READ_ERRORS as e:
             return self._failed(i, self.seq.names[i], "unreadable", str(e), t0, applied)
-        if frame.mask is None and self._prev_pose is not None:
-            frame.mask = projected_mask(self.model, frame.K, self._prev_pose, frame.depth, self._rasterizer)
+        mask_source = self._mask_for(i, frame)
+        if frame.mask is None:
+            return self._failed(i, frame.name, "no_mask", "no mask file and --masks given", t0, applied)
         problem = frame_problem(frame)
         if problem:
             return self._failed(i, frame.name, problem, f"the mask covers {100 * frame.mask.mean():.0f}% of the image",
@@ -701,7 +684,7 @@ class OnlineRunner:
                           low_confidence=low, status=row_status, in_pool=joined, pool_reason=reason,
                           pool_size=len(self.pool), triggered=triggered, rebuilt=applied,
                           model_version=self.model_version, ms=total_ms, pose_ms=pose_ms, rebuild_ms=rebuild_ms,
-                          ambiguous=ambiguous, reason="" if frame_ok else status)
+                          ambiguous=ambiguous, reason="" if frame_ok else status, mask_source=mask_source)
         return self._finish_frame(rec)
 
     def _finish_frame(self, rec: "FrameRecord") -> "FrameRecord":
@@ -715,6 +698,39 @@ class OnlineRunner:
                                f"{': ' + rec.reason if rec.reason and rec.reason != rec.status[7:] else ''}; "
                                "stopped (--on-bad-frame stop); --resume continues after it")
         return rec
+
+    def _mask_for(self, i: int, frame: Frame) -> str:
+        """Give ``frame`` its object mask per ``--masks`` and say where it came from.
+
+        ``given`` keeps the file's mask (None without one). ``track`` / ``auto``: a mask source learns
+        the object from the last frame whose mask was given (frame 0 for ``track``) and supplies masks from
+        the frame after it on, with the model's projection at the previous pose, and its depth, as the
+        prior (never as the mask itself: seen IoU would compare the model with itself).
+        """
+        mode = self.settings.masks
+        if mode == "track" and i > 0:
+            frame.mask = None  # only frame 0's mask counts
+        if frame.mask is not None or mode == "given":
+            if frame.mask is not None and mode != "given":
+                self._mask_anchor, self._masks_tracking = frame, False
+            return "given"
+        if self._mask_anchor is None:
+            return "none"
+        if not self._masks_tracking:  # a gap in the given masks begins: learn from the last given one
+            from ..masks import make_mask_source
+
+            self._masks = make_mask_source(self.settings.mask_source)
+            self._masks.start(self._mask_anchor, self._mask_anchor.mask)
+            self._masks_tracking = True
+        prior = prior_depth = None
+        if self._prev_pose is not None:
+            from ..masks import render_prior
+
+            h, w = frame.depth.shape
+            prior, prior_depth = render_prior(self.model, frame.K, self._prev_pose, h, w, self._rasterizer)
+        frame.mask, info = self._masks.mask(frame, prior, prior_depth)
+        self.mask_sources[info.source] = self.mask_sources.get(info.source, 0) + 1
+        return info.source + ("+collapsed" if info.collapsed else "")
 
     def _failed(self, i: int, name: str, why: str, detail: str, t0: float, applied: bool) -> "FrameRecord":
         """A frame that cannot be used: recorded as failed; the tracker keeps its previous pose (written when it has one)."""
@@ -897,6 +913,10 @@ class OnlineRunner:
             "statuses": statuses,
             "resumed_at": self.resumed_at,
             "n_rebuild": self.n_rebuild,
+            "masks": {"mode": self.settings.masks, "source": self.settings.mask_source,
+                      "frames": {src: sum(1 for r in recs if r.mask_source.split("+")[0] == src)
+                                 for src in sorted({r.mask_source.split("+")[0] for r in recs})},
+                      "collapsed": [r.index for r in recs if r.mask_source.endswith("+collapsed")]},
             "n_ambiguous": sum(r.ambiguous for r in recs),
             "ambiguous_frames": [r.index for r in recs if r.ambiguous],
             "rebuilds": [dataclasses.asdict(b) for b in self.builds],

@@ -84,6 +84,10 @@ class OnlineSettings:
 
     # ---- frames
     max_frames: int = field(default=0, metadata={"help": "process at most this many frames (0 = all)"})
+    masks: Literal["given", "track", "auto"] = field(default="auto", metadata={
+        "help": "object masks after frame 0: the sequence's files (given; a frame without one fails), a mask source from frame 0's mask on (track), or given where the file exists, else the source (auto)"})
+    mask_source: Literal["tracker", "prior"] = field(default="tracker", metadata={
+        "help": "the mask source for --masks track/auto: the image-evidence tracker (core/masks, docs/masks.md) or the model's projection checked against depth (prior; the old behaviour, which makes seen IoU compare the model with itself)"})
 
     def __post_init__(self) -> None:
         if self.start not in START_MODES:

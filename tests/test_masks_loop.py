@@ -1,0 +1,82 @@
+"""Masks after frame 0 in the online loop (``--masks given|track|auto``), on a sequence rendered by our rasteriser.
+
+Checked against the ground truth the sequence was made from: the tracked masks follow the true masks, the
+loop says which source each frame used, and seen IoU with a tracked mask still tells a wrong pose from the
+true one (the filters keep their meaning, which a mask taken from the model's own projection would not).
+"""
+
+import csv
+
+import numpy as np
+import pytest
+from test_online_e2e import _fast_settings, _render_sequence
+
+from uapose.core.assets import demo_mesh
+from uapose.core.mesh import load_mesh
+from uapose.core.online import OnlineRunner, OnlineSettings
+from uapose.core.sequence import read_mask
+
+
+@pytest.fixture(scope="module")
+def first_mask_only(tmp_path_factory):
+    mesh = load_mesh(demo_mesh())
+    root = tmp_path_factory.mktemp("masks") / "seq"
+    _render_sequence(root, mesh, ref_degs=(-15, 15), frame_degs=[0, 8, 16, 24, 32, 40])
+    truth = {p.stem: read_mask(p) for p in sorted((root / "masks").glob("*.png"))}
+    for p in sorted((root / "masks").glob("*.png"))[1:]:
+        p.unlink()
+    return root, truth, mesh
+
+
+def _rows(run):
+    with open(run / "frames.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_auto_tracks_the_missing_masks_and_says_so(first_mask_only, tmp_path):
+    root, truth, _ = first_mask_only
+    model, pose = _fast_settings()
+    run = tmp_path / "run"
+    runner = OnlineRunner(root, run, OnlineSettings(no_completion=True), pose, model)
+    summary = runner.run(progress=False)
+    rows = _rows(run)
+    assert [r["mask_source"] for r in rows] == ["given"] + ["tracker"] * 5
+    assert summary["masks"]["frames"] == {"given": 1, "tracker": 5} and summary["masks"]["mode"] == "auto"
+    assert all(r["status"] in ("ok", "ambiguous", "low_confidence") for r in rows)
+
+
+def test_given_fails_frames_without_a_mask(first_mask_only, tmp_path):
+    root, _, _ = first_mask_only
+    model, pose = _fast_settings()
+    runner = OnlineRunner(root, tmp_path / "run", OnlineSettings(masks="given", no_completion=True), pose, model)
+    runner.run(progress=False)
+    rows = _rows(tmp_path / "run")
+    assert rows[0]["status"] != "failed:no_mask"
+    assert [r["status"] for r in rows[1:]] == ["failed:no_mask"] * 5
+
+
+def test_tracked_masks_follow_the_truth_and_keep_seen_iou_meaningful(first_mask_only):
+    from uapose.core.confidence import seen_iou
+    from uapose.core.masks import ImageMaskTracker, render_prior
+    from uapose.core.raster import get_rasterizer
+    from uapose.core.sequence import Sequence
+
+    root, truth, mesh = first_mask_only
+    seq = Sequence(root)
+    ras = get_rasterizer()
+    tracker = ImageMaskTracker()
+    f0 = seq[0]
+    tracker.start(f0, f0.mask)
+    for i in range(1, len(seq)):
+        f = seq[i]
+        prev = seq.gt_poses()[i - 1]
+        prior, prior_depth = render_prior(mesh, f.K, prev, *f.depth.shape, ras)
+        mask, _ = tracker.mask(f, prior, prior_depth)
+        t = truth[seq.names[i]]
+        assert (mask & t).sum() / (mask | t).sum() > 0.8
+        true_pose = seq.gt_poses()[i]
+        wrong = true_pose.copy()
+        wrong[:3, 3] += [0.03, 0.0, 0.0]  # 3 cm off: about half the bottle's width
+        r = ras.render(mesh, f.K, np.stack([true_pose, wrong]), *f.depth.shape, maps=("uncertainty",))
+        iou = seen_iou(r, np.stack([mask, mask]))
+        assert iou[0] > 0.75 and iou[1] < 0.6 and iou[0] - iou[1] > 0.2
