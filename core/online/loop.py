@@ -714,6 +714,11 @@ class OnlineRunner:
             if frame.mask is not None and mode != "given":
                 self._mask_anchor, self._masks_tracking = frame, False
             return "given"
+        if self._mask_anchor is None and i > 0:
+            # A resumed run: the source's state was not saved; learn again from frame 0's mask.
+            first = self._read(0)
+            if first.mask is not None:
+                self._mask_anchor, self._masks_tracking = first, False
         if self._mask_anchor is None:
             return "none"
         if not self._masks_tracking:  # a gap in the given masks begins: learn from the last given one
