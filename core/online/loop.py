@@ -649,9 +649,9 @@ class OnlineRunner:
 
         joined, reason = False, "off"
         if s.uses_pool:
-            if frame_ok and ambiguous:
-                reason = "ambiguous"  # maybe the flip: a rebuild from it would grow the model wrongly
-            elif frame_ok:
+            # An ambiguous frame still joins: kept out, completion starved exactly when the object turns
+            # its unseen side (suite, mustard hand: full 66.6 ADD against the baseline's 94.4; docs/pose.md); the flag stays in frames.csv.
+            if frame_ok:
                 est = Frame(frame.rgb, frame.depth, frame.K, frame.mask, pose.copy(), frame.name)
                 joined, reason = self.pool.offer(i, est, iou, trusted=i == 0 and s.start == "first_frame")
             else:
