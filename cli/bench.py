@@ -107,9 +107,10 @@ def ensure_sequence(mesh_path: Path, motion: str, seed: int, bench: BenchSetting
     s = SynthSettings(out="", mesh=str(mesh_path), frames=frames or bench.frames, motion=motion, refs=bench.refs,
                       seed=seed, width=bench.width, height=bench.height, noise="kinect", distractors=distractors,
                       turn=bench.robot_turn if motion == "robot" else bench.hand_turn, quiet=True)
-    # (mesh_scale at its default is left out, so that caches from before the field existed stay valid)
+    # Fields added later are left out at their defaults, so that caches from before they existed stay valid.
+    later = {"mesh_scale": 0.0, "mask_noise": "none"}
     key = _digest({k: v for k, v in dataclasses.asdict(s).items()
-                   if k not in ("out", "quiet") and not (k == "mesh_scale" and not v)})
+                   if k not in ("out", "quiet") and not (k in later and v == later[k])})
     out = cache / "seq" / f"{name}-{key}"
     if (out / ".complete").is_file():
         return out
