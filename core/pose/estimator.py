@@ -156,6 +156,11 @@ class PoseEstimator:
                         best, gain = k, v.err_a - v.err_b
                 elif not v.prefers_a(s.flip_min_pixels, s.flip_margin):
                     undecided = True
+        if best is not None and d.uncertainty_rate[i] > s.t_u:
+            # The pose shows mostly unseen surface: the model cannot know what is there, and a flip that
+            # shows seen surface instead is what a wrong pose looks like (completion's case, as for
+            # relocalisation). Measured: suite, mustard hand, full method, tracked into the flip at frame 50.
+            best, undecided = None, True
         if best is not None:
             pose, d, i, undecided = F[best].copy(), df, best, False
         if (unchecked or self._partial) and not undecided:
