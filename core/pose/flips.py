@@ -65,19 +65,6 @@ def principal_flips(mesh: ObjectMesh) -> np.ndarray:
     return out
 
 
-def _chroma(rgb: np.ndarray, blur: float) -> np.ndarray:
-    """(..., H, W, 2) shading-free chromaticity x 100 of float RGB in [0, 255]: r and g of linear RGB over
-    its sum (blurred by ``blur`` pixels first). A shadowed face keeps its chromaticity (a*b* shrinks with
-    lightness); the small offset keeps near-black pixels from amplifying noise."""
-    import cv2
-
-    x = (np.clip(rgb.astype(np.float32) / 255.0, 0.0, 1.0)) ** 2.2
-    if blur > 0:
-        x = cv2.GaussianBlur(x, (0, 0), blur)
-    total = x.sum(axis=-1, keepdims=True) + 0.03
-    return 100.0 * (x[..., :2] + 0.01) / total
-
-
 def _lab_ab(rgb: np.ndarray, blur: float) -> np.ndarray:
     """(..., H, W, 2) CIELAB a*b* of float RGB in [0, 255] (blurred by ``blur`` pixels first)."""
     import cv2
@@ -126,6 +113,24 @@ class FlipVerdict:
         return 1 in votes
 
 
+@dataclass
+class _Crop:
+    """N poses rendered into one crop beside the frame (what every comparison starts from)."""
+
+    inliers: list
+    """(H, W) bool per pose: seen rendered pixels that agree with the frame's depth, away from the silhouette."""
+    ab: list
+    """(H, W, 2) a*b* of each white-balanced, blurred render."""
+    ab_obs: np.ndarray
+    """(H, W, 2) a*b* of the blurred frame crop."""
+    obs_rgb: np.ndarray
+    """(H, W, 3) float32 blurred frame crop."""
+    rend_rgb: list
+    """(H, W, 3) float32 blurred render per pose (no white balance)."""
+    geometry: np.ndarray
+    """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen alike."""
+
+
 class FlipTest:
     """Pairwise appearance comparison of poses in one common crop (see the module docstring).
 
@@ -139,7 +144,7 @@ class FlipTest:
     """
 
     def __init__(self, rasterizer, size: int = 128, margin: float = 1.2, depth_tol: float = 0.01,
-                 blur: float = 1.5, disagree: float = 15.0, space: str = "ab", cap: float = AB_CAP) -> None:
+                 blur: float = 1.5, disagree: float = 15.0, cap: float = AB_CAP) -> None:
         self.rasterizer = rasterizer
         self.size = int(size)
         self.margin = float(margin)
@@ -147,11 +152,10 @@ class FlipTest:
         self.blur = float(blur)
         self.disagree = float(disagree)
         self.cap = float(cap)
-        self._colour = {"ab": _lab_ab, "chroma": _chroma}[space]
         self._models = ModelCache()
 
-    def _prepare(self, model: ObjectMesh, obs, P: np.ndarray):
-        """Renders of poses P (N, 4, 4) and the frame in one crop around P[0]: (inliers, render a*b*, frame a*b*)."""
+    def _prepare(self, model: ObjectMesh, obs, P: np.ndarray) -> "_Crop":
+        """Renders of poses P (N, 4, 4) and the frame in one crop around P[0]."""
         import cv2
 
         m = self._models.get(model)
@@ -163,16 +167,16 @@ class FlipTest:
         rgb = cv2.warpAffine(obs.rgb, A, (s, s), flags=cv2.INTER_LINEAR)
         depth = cv2.warpAffine(np.nan_to_num(obs.depth.astype(np.float32)), A, (s, s), flags=cv2.INTER_NEAREST)
         mask = cv2.warpAffine(obs.mask.astype(np.uint8), A, (s, s), flags=cv2.INTER_NEAREST) > 0
-        ab_obs = self._colour(rgb, self.blur)
+        ab_obs = _lab_ab(rgb, self.blur)
         blur = (lambda x: cv2.GaussianBlur(x, (0, 0), self.blur)) if self.blur > 0 else (lambda x: x)
-        self.last_rgb = (blur(rgb.astype(np.float32)), [blur(r.rgb[k].astype(np.float32)) for k in range(n)])
+        obs_rgb, rend_rgb = blur(rgb.astype(np.float32)), [blur(r.rgb[k].astype(np.float32)) for k in range(n)]
         erode = np.ones((3, 3), np.uint8)
         inliers, abs_ = [], []
-        self.last_geometry = np.zeros(n)
+        geometry = np.zeros(n)
         for k in range(n):
             fits = r.mask[k] & mask & (depth > 0) & (np.abs(r.depth[k] - depth) < self.depth_tol)
             # Geometry alone, seen or not: depth-agreeing pixels over the union of both masks.
-            self.last_geometry[k] = fits.sum() / max(1, (r.mask[k] | mask).sum())
+            geometry[k] = fits.sum() / max(1, (r.mask[k] | mask).sum())
             inl = fits & ~r.uncertainty[k]
             # Blur mixes the black background into silhouette pixels: compare away from the edge.
             inl &= cv2.erode(r.mask[k].astype(np.uint8), erode, iterations=2) > 0
@@ -181,13 +185,12 @@ class FlipTest:
                 gain = (np.median(rgb[inl].astype(np.float32), 0) + 1.0) / (np.median(rend[inl], 0) + 1.0)
                 rend = rend * np.clip(gain, 0.25, 4.0)
             inliers.append(inl)
-            abs_.append(self._colour(rend, self.blur))
-        return inliers, abs_, ab_obs
+            abs_.append(_lab_ab(rend, self.blur))
+        return _Crop(inliers, abs_, ab_obs, obs_rgb, rend_rgb, geometry)
 
     def geometry(self, model: ObjectMesh, obs, poses: np.ndarray) -> np.ndarray:
         """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen surface alike."""
-        self._prepare(model, obs, np.asarray(poses, np.float64).reshape(-1, 4, 4))
-        return self.last_geometry.copy()
+        return self._prepare(model, obs, np.asarray(poses, np.float64).reshape(-1, 4, 4)).geometry
 
     def explained(self, model: ObjectMesh, obs, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """How well each pose's seen texture explains the frame's colours, against one flat colour.
@@ -200,7 +203,8 @@ class FlipTest:
         enough inliers.
         """
         P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
-        inliers, abs_, ab_obs = self._prepare(model, obs, P)
+        c = self._prepare(model, obs, P)
+        inliers, abs_, ab_obs = c.inliers, c.ab, c.ab_obs
         ratio, tstat = np.full(len(P), np.nan), np.full(len(P), np.nan)
         block = np.arange(self.size) // 16
         cell = block[:, None] * (block[-1] + 1) + block[None, :]
@@ -221,8 +225,8 @@ class FlipTest:
     def compare(self, model: ObjectMesh, obs, pose_a: np.ndarray, poses_b: np.ndarray) -> list[FlipVerdict]:
         """Compare ``pose_a`` (4, 4) with each of ``poses_b`` (M, 4, 4) on frame ``obs`` (Frame/Observation)."""
         P = np.concatenate([pose_a[None], np.asarray(poses_b, np.float64).reshape(-1, 4, 4)])
-        inliers, abs_, ab_obs = self._prepare(model, obs, P)
-        obs_rgb, rend = self.last_rgb
+        c = self._prepare(model, obs, P)
+        inliers, abs_, ab_obs, obs_rgb, rend = c.inliers, c.ab, c.ab_obs, c.obs_rgb, c.rend_rgb
         n = len(P)
         out = []
         for k in range(1, n):
