@@ -250,3 +250,71 @@ def test_saved_ply_reads_in_blender_with_uncertainty(box_model, tmp_path):
     attr.data.foreach_get("value", values)
     assert np.array_equal(values, pattern)
     assert any(a.data_type in ("FLOAT_COLOR", "BYTE_COLOR") for a in me.attributes)
+
+
+# ------------------------------------------------------------------- free-space carving
+
+
+def _carving_scene(hand: bool = False):
+    """A box seen from one side by two views with a wall 0.5 m behind it, and the sphere prior's SDF
+    |x| - 0.7 on a 64^3 grid around it: everything unobserved is inside, as in an untrained build."""
+    from uapose.core.model.normalize import Normalization
+
+    K = intrinsics(128, 96, 130.0)
+    poses = poses_around(BOX_CENTER, np.array([[0.2, -0.3, 1.0], [-0.4, -0.2, 1.0]]), 0.3)
+    views = []
+    for i, T in enumerate(poses):
+        f = render_box(BOX_CENTER, BOX_HALF, K, T, 128, 96, name=f"{i:06d}")
+        depth = np.where(f.mask, f.depth, 0.8).astype(np.float32)  # the wall: a reading outside the mask
+        mask = f.mask.copy()
+        if hand:  # a hand in front of the box's centre, left out of the mask as a segmenter would
+            depth[40:56, 56:72] = 0.15
+            mask[40:56, 56:72] = False
+        depth[0:4, :] = 0  # a few pixels without a reading
+        f.depth, f.mask = depth, mask
+        views.append(f)
+    norm = Normalization(np.asarray(BOX_CENTER, np.float64), 1.0 / 0.08)
+    axis = np.linspace(-1, 1, 64)
+    g = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1)
+    volume = (np.linalg.norm(g, axis=-1) - 0.7).astype(np.float32)
+    return views, norm, volume, K
+
+
+def test_free_space_carving_keeps_the_silhouette_and_the_unseen_back():
+    from uapose.core.model.extract import carve_free_space, marching_cubes
+    from uapose.core.raster import get_rasterizer
+
+    import cv2
+
+    views, norm, volume, K = _carving_scene()
+    raster = get_rasterizer()
+    sphere = ObjectMesh(*marching_cubes(volume.copy(), norm))
+    carved = carve_free_space(volume, norm, views, margin_m=0.01)
+    assert carved > 0
+    mesh = ObjectMesh(*marching_cubes(volume, norm))
+    for v in views:
+        box = v.mask
+        near_box = cv2.dilate(box.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        inner_box = cv2.erode(box.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        before = raster.render(sphere, K, v.pose[None], 96, 128, maps=()).mask[0]
+        after = raster.render(mesh, K, v.pose[None], 96, 128, maps=()).mask[0]
+        assert (before & ~near_box).sum() > 0.5 * box.sum()  # without carving the prior's blob sticks out a lot
+        assert (after & ~near_box).sum() == 0           # carved: nothing where the view saw the wall
+        assert after[inner_box].all()                    # the box itself is not carved away
+    # the side no view saw stays closed by the prior: the mesh reaches well behind the box's back face
+    cam_dir = -np.array([0.2, -0.3, 1.0]) / np.linalg.norm([0.2, -0.3, 1.0])  # from the first camera into the box
+    depth_along = (mesh.vertices - BOX_CENTER) @ cam_dir
+    box_extent = np.abs(cam_dir) @ BOX_HALF
+    assert depth_along.max() > box_extent + 0.01
+
+
+def test_free_space_carving_does_not_cut_what_a_hand_hides():
+    from uapose.core.model.extract import carve_free_space, marching_cubes
+    from uapose.core.raster import get_rasterizer
+
+    views, norm, volume, K = _carving_scene(hand=True)
+    carve_free_space(volume, norm, views, margin_m=0.01)
+    mesh = ObjectMesh(*marching_cubes(volume, norm))
+    after = get_rasterizer().render(mesh, K, views[0].pose[None], 96, 128, maps=()).mask[0]
+    # the box behind the hand (outside the mask, but the hand's depth is in front of it) is still there
+    assert after[42:54, 58:70].all()

@@ -26,7 +26,7 @@ import torch
 
 from ..mesh import ObjectMesh, load_mesh
 from .encoding import GridEncoding
-from .extract import marching_cubes, sdf_volume, vertex_colors
+from .extract import carve_free_space, marching_cubes, sdf_volume, vertex_colors
 from .network import SDFNetwork
 from .normalize import Normalization, fit_normalization, views_point_cloud
 from .rays import make_ray_bank
@@ -194,6 +194,8 @@ def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncert
 
     t = time.perf_counter()
     volume = sdf_volume(net, settings.mc_resolution)
+    if settings.carve_free_space:
+        stats["carved_nodes"] = carve_free_space(volume, norm, views, settings.truncation)
     vertices, faces = marching_cubes(volume, norm)
     stats["mc_s"] = time.perf_counter() - t
     say(f"marching cubes: {len(vertices)} vertices, {len(faces)} faces ({stats['mc_s']:.1f} s)")

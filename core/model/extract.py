@@ -51,6 +51,66 @@ def sdf_volume(net: SDFNetwork, resolution: int, chunk: int = 1 << 17, coarse_fa
     return vol.numpy().astype(np.float32)
 
 
+def carve_free_space(volume: np.ndarray, norm: Normalization, views, margin_m: float, mask_margin_px: int = 2) -> int:
+    """Mark grid nodes that some view shows to be empty as outside, in place; returns how many.
+
+    A node is free when it projects into a view onto a pixel where
+
+    - the nearest valid depth reading among the pixel and its 8 neighbours lies more than
+      ``margin_m`` behind the node (the camera sees past it), or
+    - there is no reading and the pixel lies more than ``mask_margin_px`` outside the object mask
+      (a ray into the far background, out of the sensor's range: empty along its length, as the
+      training's background rays take it).
+
+    With readings this is depth-only: a part the mask missed is not carved (its inside lies behind
+    the observed surface), nor an object part that a hand in front of it hides. The training's
+    empty-space term only asks SDF >= 0 on sparse samples, and where the SDF's sphere prior
+    (``ModelSettings.prior_radius``) fills space it settles at about 0 there, so marching cubes
+    found spurious surface: an "unseen" blob where the references saw background (docs/model.md).
+
+    Args:
+        volume: (R, R, R) SDF at nodes ``linspace(-1, 1, R)`` (from :func:`sdf_volume`), changed in place.
+        norm: the cube's normalisation.
+        views: frames with depth (H, W) metres (0 or non-finite: no reading), mask (H, W) bool,
+            K (3, 3) and pose (4, 4) object-to-camera.
+        margin_m: how far in front of the observed depth a node must lie to count as free (metres).
+        mask_margin_px: how far outside the mask a pixel without a reading must be to carve its ray.
+    """
+    import cv2
+
+    r = volume.shape[0]
+    step = 2.0 / (r - 1)
+    inside = np.flatnonzero(volume.reshape(-1) < step)  # only nodes that could make surface
+    if len(inside) == 0:
+        return 0
+    ijk = np.stack(np.unravel_index(inside, volume.shape), 1)
+    pts = norm.to_object(ijk * step - 1.0)  # (M, 3) object-frame metres
+    free = np.zeros(len(inside), bool)
+    grow = np.ones((2 * mask_margin_px + 1,) * 2, np.uint8)
+    for v in views:
+        valid = np.isfinite(v.depth) & (v.depth > 0)
+        nearest = cv2.erode(np.where(valid, v.depth, np.inf).astype(np.float32), np.ones((3, 3), np.uint8))
+        open_ray = ~valid & ~cv2.dilate(np.asarray(v.mask, np.uint8), grow).astype(bool)
+        h, w = valid.shape
+        K = np.asarray(v.K, np.float64)
+        T = np.asarray(v.pose, np.float64)
+        pc = pts @ T[:3, :3].T + T[:3, 3]
+        z = pc[:, 2]
+        ok = z > 1e-6
+        uv = np.zeros((len(pc), 2))
+        uv[ok] = pc[ok, :2] / z[ok, None] @ K[:2, :2].T + K[:2, 2]
+        u = np.round(uv[:, 0]).astype(np.int64)
+        vv = np.round(uv[:, 1]).astype(np.int64)
+        ok &= (u >= 0) & (u < w) & (vv >= 0) & (vv < h)
+        u, vv = u[ok], vv[ok]
+        d = nearest[vv, u]
+        free[ok] |= (np.isfinite(d) & (z[ok] < d - margin_m)) | open_ray[vv, u]
+    flat = volume.reshape(-1)
+    idx = inside[free]
+    flat[idx] = np.maximum(flat[idx], 0.5 * step)
+    return int(len(idx))
+
+
 def _largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components

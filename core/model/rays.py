@@ -4,7 +4,9 @@ Pixels:
 - foreground: inside the object mask with a valid depth reading whose point lies inside the
   normalised cube (colour + near-surface + free-space supervision);
 - background: outside the mask, inside the projection of the normalised cube (free space along
-  the whole ray: this is what carves the silhouette, visual-hull style). Half of the background
+  the ray up to the truncation in front of the pixel's depth reading, or along the whole in-cube
+  segment where it has none: this is what carves the silhouette, visual-hull style; the depth
+  limit keeps a hand or gripper in front of the object from carving the object behind it). Half of the background
   rays come from a ring of ``ring_px`` pixels around the mask: far from the silhouette the free
   space is learnt within a few steps and further rays there carry no gradient, while the
   silhouette itself needs many rays to be sharp.
@@ -46,6 +48,8 @@ class RayBank:
     """(Nb,) int64."""
     bg_uv: torch.Tensor
     """(Nb, 2) float32."""
+    bg_depth: torch.Tensor
+    """(Nb,) float32 observed planar depth (metres), 0 where the pixel has no reading."""
     bg_ring: torch.Tensor
     """(Nr,) int64 indices into the background pixels that lie in the ring around the mask."""
 
@@ -63,7 +67,7 @@ class RayBatch:
     t_far: torch.Tensor
     """(B,) exit from the cube; t_far <= t_near when the ray misses it."""
     depth: torch.Tensor
-    """(B,) observed depth for foreground rays, 0 for background."""
+    """(B,) observed planar depth (metres); 0 for a background ray whose pixel has no reading."""
     rgb: torch.Tensor
     """(B, 3) observed colour (foreground rays; 0 for background)."""
     weight: torch.Tensor
@@ -93,7 +97,7 @@ def make_ray_bank(views, norm: Normalization, weights: list[float] | None = None
     if len(weights) != len(views):
         raise ValueError(f"weights: {len(weights)} values for {len(views)} views")
     origins, rots = [], []
-    fg_view, fg_uv, fg_depth, fg_rgb, bg_view, bg_uv, bg_ring = [], [], [], [], [], [], []
+    fg_view, fg_uv, fg_depth, fg_rgb, bg_view, bg_uv, bg_depth, bg_ring = [], [], [], [], [], [], [], []
     n_bg = 0
     for i, v in enumerate(views):
         h, w = v.depth.shape
@@ -123,6 +127,7 @@ def make_ray_bank(views, norm: Normalization, weights: list[float] | None = None
         vv, uu = np.nonzero(bg)
         bg_view.append(np.full(len(uu), i))
         bg_uv.append(np.stack([uu, vv], 1))
+        bg_depth.append(np.where(valid[vv, uu], v.depth[vv, uu], 0.0))
         # distance (pixels) of each background pixel to the mask
         dist = cv2.distanceTransform((~v.mask).astype(np.uint8), cv2.DIST_L2, 3)
         bg_ring.append(n_bg + np.flatnonzero(dist[vv, uu] <= ring_px))
@@ -140,7 +145,8 @@ def make_ray_bank(views, norm: Normalization, weights: list[float] | None = None
         view_weight=torch.tensor(weights, dtype=torch.float32),
         fg_view=cat(fg_view, np.int64), fg_uv=cat(fg_uv, np.float32),
         fg_depth=cat(fg_depth, np.float32), fg_rgb=cat(fg_rgb, np.float32),
-        bg_view=cat(bg_view, np.int64), bg_uv=cat(bg_uv, np.float32), bg_ring=cat(bg_ring, np.int64))
+        bg_view=cat(bg_view, np.int64), bg_uv=cat(bg_uv, np.float32), bg_depth=cat(bg_depth, np.float32),
+        bg_ring=cat(bg_ring, np.int64))
 
 
 def cube_interval(origin: torch.Tensor, direction: torch.Tensor, bound: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -177,6 +183,6 @@ def sample_rays(bank: RayBank, n_fg: int, n_bg: int, generator: torch.Generator,
         uv[n_fg:] += torch.rand(n_bg, 2, generator=generator) - 0.5
     origin, direction = _rays(bank, view, uv)
     t_near, t_far = cube_interval(origin, direction)
-    depth = torch.cat([bank.fg_depth[fi], torch.zeros(n_bg)])
+    depth = torch.cat([bank.fg_depth[fi], bank.bg_depth[bi]])
     rgb = torch.cat([bank.fg_rgb[fi], torch.zeros(n_bg, 3)])
     return RayBatch(origin, direction, t_near, t_far, depth, rgb, bank.view_weight[view], n_fg)

@@ -46,6 +46,9 @@ class ModelSettings:
     lr_mlp: float = field(default=2e-3, metadata={"help": "Adam learning rate of the MLPs"})
     # --- normalisation, extraction, uncertainty
     margin: float = field(default=0.25, metadata={"help": "padding of the normalisation cube around the observed points (relative)"})
+    carve_free_space: bool = field(default=True, metadata={
+        "help": "before marching cubes, mark grid nodes that a view's depth shows empty (more than the truncation "
+                "in front of it) as outside (docs/model.md)"})
     mc_resolution: int = field(default=128, metadata={"help": "marching-cubes grid nodes per axis over the cube"})
     visibility_tolerance: float = field(default=0.0, metadata={
         "help": "z-buffer tolerance (m) of the seen test at normal incidence; 0: 2 percent of the mesh radius, at least 2 mm"})

@@ -101,8 +101,11 @@ def train_sdf(net: SDFNetwork, bank: RayBank, norm: Normalization, settings: "Mo
         t_free = t_lo[:, None] + (t_hi - t_lo)[:, None] * _stratified(n_fg, nf_, generator)
         x_free = o[:n_fg, None] + t_free[..., None] * d[:n_fg, None]
         free_valid = (t_hi > t_lo)[:, None].expand(-1, nf_)
-        # --- background rays: the whole in-cube segment is empty
+        # --- background rays: empty up to the truncation in front of their depth reading (a hand in
+        # front of the object must not carve the object behind it), the whole in-cube segment without one
         tn, tf = b.t_near[n_fg:], b.t_far[n_fg:]
+        z_bg = b.depth[n_fg:]
+        tf = torch.where(z_bg > 0, torch.minimum(tf, z_bg - s.truncation / dmetric[n_fg:]), tf)
         bg_hit = tf > tn
         t_bg = tn[:, None] + (tf - tn).clamp_min(0)[:, None] * _stratified(n_bg, ng_, generator)
         x_bg = o[n_fg:, None] + t_bg[..., None] * d[n_fg:, None]
