@@ -125,6 +125,32 @@ def test_normalization_recovers_sphere_despite_stray_points():
     np.testing.assert_allclose(np.linalg.norm(on, axis=1), 0.8, atol=0.02)
 
 
+def test_normalization_keeps_every_large_part_of_a_view():
+    """One view of two boxes 3 cm apart in depth (a drill's barrel in front of its handle: the join
+    is hidden), plus a few strays: the cube holds both boxes, not only the larger one."""
+    K = intrinsics(160, 120, 160.0)
+    T = poses_around(np.zeros(3), np.array([[0.0, 0.0, -1.0]]), 0.4)[0]
+    front_c, front_h = np.array([0.02, 0.0, 0.0]), np.array([0.04, 0.015, 0.015])
+    back_c, back_h = np.array([-0.03, 0.0, 0.05]), np.array([0.02, 0.02, 0.02])
+    front = render_box(front_c, front_h, K, T, 160, 120)
+    back = render_box(back_c, back_h, K, T, 160, 120)
+    view = front
+    take_back = back.mask & (~front.mask | (back.depth < front.depth))
+    view.depth = np.where(take_back, back.depth, front.depth).astype(np.float32)
+    view.mask = front.mask | back.mask
+    view.mask[2, 2:6] = True
+    view.depth[2, 2:6] = 1.5  # strays
+    assert 0.05 < take_back.sum() / view.mask.sum() < 0.5  # the back box is the smaller part
+    pts = views_point_cloud([view])
+    norm = fit_normalization(pts, margin=0.0)
+    lo = np.minimum(front_c - front_h, back_c - back_h)
+    hi = np.maximum(front_c + front_h, back_c + back_h)
+    # the seen faces span x and y of both boxes; in depth the view sees only their front faces
+    assert norm.to_object(np.array([[-1.0, -1.0, -1.0]]))[0, 0] < lo[0] + 0.003
+    assert norm.to_object(np.array([[1.0, 1.0, 1.0]]))[0, 0] > hi[0] - 0.003
+    assert norm.half_size_m < 0.1  # the strays at 1.5 m are not in the box
+
+
 # ------------------------------------------------------------------- build
 
 

@@ -6,7 +6,8 @@ points (mask bleeding onto the background, depth noise at silhouettes) do not in
 
 1. voxel down-sampling (one point per occupied voxel: uniform density, fast);
 2. statistical outlier removal (mean distance to the k nearest neighbours);
-3. the main cluster: the largest 26-connected component of occupied voxels.
+3. the main clusters: the 26-connected components of occupied voxels that hold at least 5 % of the
+   points (the largest always): a partial view can show one object as separate surfaces.
 
 The cube holds the cleaned box times ``1 + margin`` (isotropic: the SDF stays metric up to
 one factor), so the unseen back of a partially observed object still has room.
@@ -97,8 +98,15 @@ def remove_outliers(points: np.ndarray, k: int = 8, std_ratio: float = 2.5) -> n
     return points[keep]
 
 
-def main_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Points of the largest 26-connected component of voxels of side ``voxel`` (by point count)."""
+def main_cluster(points: np.ndarray, voxel: float, min_fraction: float = 0.05) -> np.ndarray:
+    """Points of the 26-connected components of voxels of side ``voxel`` that hold at least
+    ``min_fraction`` of the points, the largest always.
+
+    Not the largest component alone: a partial view often shows one object as separate surfaces
+    (a drill's barrel in front of its handle, with a depth jump and the join hidden between them);
+    keeping only the largest dropped the handle, and the model with it. Strays (mask bleeding,
+    flying depth pixels) are a few points each.
+    """
     from scipy import ndimage
 
     lo = points.min(0)
@@ -112,12 +120,15 @@ def main_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
     if n <= 1:
         return points
     lab = labels[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
-    best = np.bincount(lab, minlength=n + 1)[1:].argmax() + 1
-    return points[lab == best]
+    counts = np.bincount(lab, minlength=n + 1)
+    counts[0] = 0
+    keep = counts >= min_fraction * len(points)
+    keep[counts.argmax()] = True
+    return points[keep[lab]]
 
 
 def clean_points(points: np.ndarray, voxel: float | None = None) -> np.ndarray:
-    """Down-sample, remove outliers, keep the main cluster. ``voxel`` defaults to 1/100 of the extent."""
+    """Down-sample, remove outliers, keep the main clusters. ``voxel`` defaults to 1/100 of the extent."""
     points = np.asarray(points, np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise ValueError(f"points: expected non-empty (M, 3), got {points.shape}")
