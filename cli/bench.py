@@ -51,6 +51,8 @@ RUN_MASKS = {"given": "given", "first": "track", "segmenter": "auto"}
 
 PEERS = ("o3d_model", "o3d_tsdf")
 """Open3D peers (``core/peers.py``, the optional extra ``uapose[peers]``): what a user would try instead."""
+MAIN_TABLE = ("full", "baseline")
+"""The variants of the main table: their tasks run before the ablations' and the peers'."""
 
 # The paper's figures: FoundationPose's networks and UA-Pose on real YCBInEOAT, on an RTX 3090 (Tables 2 and 4).
 # A table of their own in the report: they were measured on other data with other networks, never beside ours.
@@ -597,10 +599,10 @@ def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache:
         model_key = f"model/{model_path.stem}" + ("-segmenter" if masks == "segmenter" else "")
         tasks.append(Task(render_key, f"{spec.name} / render", "render", render_task,
                           {"obj": spec.obj, "motion": spec.motion, "seed": spec.seed, "bench": bench_d,
-                           "cache": str(cache), "name": spec.name}, threads=bench.threads))
+                           "cache": str(cache), "name": spec.name}, threads=bench.threads, priority=2))
         tasks.append(Task(model_key, f"{spec.name} / initial model", "model", model_task,
                           {"bench": bench_d, "cache": str(cache), "masks": masks, "seed": spec.seed},
-                          deps={"rendered": render_key}, threads=bench.threads))
+                          deps={"rendered": render_key}, threads=bench.threads, priority=2))
         for v in variants:
             what = ({"peer": v, "version": PEER_VERSION, "settings": peer_d} if v in PEERS else
                     variant_run_settings(v, ms, background_rebuild=background_rebuild, masks=RUN_MASKS[masks]).to_dict())
@@ -613,7 +615,7 @@ def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache:
                               {"run_dir": str(run_dir), "variant": v, "bench": bench_d, "masks": masks,
                                "background_rebuild": background_rebuild, **({"peer": peer_d} if v in PEERS else {})},
                               deps={"prepared": model_key},
-                              threads=bench.threads))
+                              threads=bench.threads, priority=1 if v in MAIN_TABLE else 0))
     return BenchPlan(tasks, runs, [s.name for s in specs])
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -52,6 +53,8 @@ class Task:
     """{argument name: key of the task whose result that argument gets}."""
     threads: int = 1
     """torch and numba threads inside the task: the same in every process, so the numbers are too."""
+    priority: int = 0
+    """Among tasks ready to run, higher first (the bench: renders and models, then the main table's variants)."""
 
 
 @dataclass
@@ -294,7 +297,8 @@ def _note(outcome: BatchOutcome, progress: Progress, on_progress, key: str, reco
 
 
 def _run_here(todo, store, outcome, progress, on_progress, by_key, run_id: str) -> None:
-    for t in todo:
+    # stable: within a priority the plan's order; a task's deps must have at least its priority
+    for t in sorted(todo, key=lambda t: -t.priority):
         why = _failed_dep(t, outcome.failed, by_key)
         if why:
             _note(outcome, progress, on_progress, t.key, error=why, label=t.label)
@@ -356,7 +360,7 @@ def _run_dask(todo, store, outcome, progress, on_progress, by_key, spec, setting
                     waiting.remove(t)
                     # retries=0: a task that raises would raise again; a dead worker's task is retried by the scheduler.
                     f = client.submit(execute, t, str(store.root), run_id, *[outcome.records[k] for k in deps],
-                                      key=t.key, pure=False, retries=0)
+                                      key=t.key, pure=False, retries=0, priority=t.priority)
                     futures[f] = t.key
 
         submit_ready()
@@ -397,11 +401,20 @@ def tqdm_progress(desc: str) -> tuple[Callable[[Progress], None], Callable[[], N
 
     bar: dict = {}
 
+    tty = sys.stderr.isatty()
+
     def update(p: Progress) -> None:
         if "bar" not in bar:
-            bar["bar"] = tqdm(total=p.total, desc=desc, unit="task", dynamic_ncols=True)
+            # to a log file: a line when a task ends, or once a minute, not one every 2 s
+            bar["bar"] = tqdm(total=p.total, desc=desc, unit="task", dynamic_ncols=True,
+                              mininterval=0.1 if tty else 60.0)
+            bar["n"] = -1
         b = bar["bar"]
-        b.n = p.done + p.failed
+        n = p.done + p.failed
+        if not tty and n == bar["n"] and time.time() - b.last_print_t < 60.0:
+            return
+        bar["n"] = n
+        b.n = n
         b.set_postfix_str(f"running {p.running}, failed {p.failed}", refresh=False)
         if p.last is not None and p.last.get("status") == "failed":
             b.write(f"failed: {p.last['label']}: {p.last['error']}")
