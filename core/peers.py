@@ -160,8 +160,12 @@ def _mesh_samples(mesh, settings: PeerSettings) -> tuple[np.ndarray, np.ndarray]
     return np.asarray(pcd.points), np.asarray(pcd.normals)
 
 
-def run_peer(name: str, seq_dir: str | Path, run_dir: str | Path, settings: PeerSettings | None = None) -> dict:
-    """Run one peer over a sequence into ``run_dir`` (replaced if it holds a previous run); returns its summary."""
+def run_peer(name: str, seq_dir: str | Path, run_dir: str | Path, settings: PeerSettings | None = None,
+             max_frames: int = 0) -> dict:
+    """Run one peer over a sequence into ``run_dir`` (replaced if it holds a previous run); returns its summary.
+
+    ``max_frames``: only the first N frames (0 = all).
+    """
     from .datasets import open_sequence
     from .io_utils import atomic_write_json
     from .online.loop import _read_frame
@@ -194,12 +198,13 @@ def run_peer(name: str, seq_dir: str | Path, run_dir: str | Path, settings: Peer
     if final is not None:
         (run_dir / "model").mkdir(exist_ok=True)
         o3d.io.write_triangle_mesh(str(run_dir / "model" / "final.ply"), final)
-    rows, prev = [], None
+    rows, prev, first_frame_unix = [], None, time.time()
+    n = len(seq) if max_frames <= 0 else min(max_frames, len(seq))
     with open(run_dir / "frames.csv", "w", newline="") as fh:
         cols = ["frame", "name", "status", "fitness", "inlier_rmse_m", "registered", "ms"]
         out = csv.DictWriter(fh, fieldnames=cols)
         out.writeheader()
-        for i in range(len(seq)):
+        for i in range(n):
             t = time.perf_counter()
             f = _read_frame(seq, i)
             if f.mask is not None:
@@ -238,12 +243,13 @@ def run_peer(name: str, seq_dir: str | Path, run_dir: str | Path, settings: Peer
     summary = {
         "seq": str(seq.root), "seq_format": getattr(seq, "format", "spec"), "seq_fingerprint": sequence_fingerprint(seq),
         "start": "model" if name == "o3d_model" else "refs", "variant": name, "peer": True, "status": "done",
-        "complete": True, "error": None, "n_frames": len(rows), "n_frames_total": len(seq), "n_frames_sequence": len(seq),
+        "complete": True, "error": None, "n_frames": len(rows), "n_frames_total": n, "n_frames_sequence": len(seq),
         "n_failed": sum(r["status"] != "ok" for r in rows), "n_rebuild": 0, "rebuilds": [],
         "n_registrations": sum(r["registered"] for r in rows), "settings": {"peer": s.__dict__},
         "timings": {"model_s": build_s, "register_ms": rows[0]["ms"] if rows else None,
                     "median_frame_ms": float(np.median(track_ms)) if track_ms else None,
-                    "median_rebuild_s": None, "total_s": time.perf_counter() - t_start},
+                    "median_rebuild_s": None, "total_s": time.perf_counter() - t_start,
+                    "first_frame_unix": first_frame_unix},
     }
     atomic_write_json(run_dir / "summary.json", summary)
     return summary

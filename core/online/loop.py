@@ -703,6 +703,8 @@ class OnlineRunner:
         s = self.settings
         i = self.index
         t0 = time.perf_counter()
+        # when this process began work on frames (bench-speed: start-up = this less the process's start)
+        self.timings.setdefault("first_frame_unix", time.time())
         applied = self._poll_background(i)
 
         try:
