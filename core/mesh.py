@@ -7,15 +7,26 @@ which trimesh and Blender both read.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+_DATA_FIELDS = frozenset(("vertices", "faces", "colors", "uncertainty"))
+_VERSIONS = itertools.count(1)
+
 
 @dataclass
 class ObjectMesh:
-    """A triangle mesh in the object frame (metres) with per-vertex colour and uncertainty."""
+    """A triangle mesh in the object frame (metres) with per-vertex colour and uncertainty.
+
+    :attr:`version` identifies the mesh's content within the process: it changes whenever one of the four
+    arrays is assigned, and the caches of what is derived from a mesh (the rasteriser's prepared arrays, the
+    pose engine's model arrays, :attr:`center` and :attr:`radius`) key on it instead of hashing the arrays at
+    every render. An array edited in place (``mesh.uncertainty[:] = 0``) must be followed by
+    :meth:`changed`; assigning a new array (``mesh.uncertainty = u``) needs nothing.
+    """
 
     vertices: np.ndarray
     """(V, 3) float32 positions in metres."""
@@ -46,16 +57,45 @@ class ObjectMesh:
             raise ValueError(
                 f"colors {self.colors.shape} / uncertainty {self.uncertainty.shape} do not match {n} vertices")
 
+    def __setattr__(self, name: str, value) -> None:
+        object.__setattr__(self, name, value)
+        if name in _DATA_FIELDS:
+            self.changed()
+
+    def changed(self) -> None:
+        """Give the mesh a new :attr:`version` (call it after editing one of its arrays in place)."""
+        object.__setattr__(self, "_version", next(_VERSIONS))
+        object.__setattr__(self, "_derived", {})
+
+    @property
+    def version(self) -> int:
+        """Unique in this process to the mesh and its content (see the class docstring); never reused."""
+        return self._version
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_version", "_derived")}
+
+    def __setstate__(self, state: dict) -> None:
+        # A copy or an unpickled mesh (another process's counter) gets a version of its own.
+        self.__dict__.update(state)
+        self.changed()
+
+    def derived(self, key: str, make):
+        """``make(self)``, computed once per :attr:`version` and kept under ``key``."""
+        d = self._derived
+        if key not in d:
+            d[key] = make(self)
+        return d[key]
+
     @property
     def radius(self) -> float:
         """Bounding-sphere radius about the bounding-box centre (metres)."""
-        centre = (self.vertices.min(0) + self.vertices.max(0)) / 2
-        return float(np.linalg.norm(self.vertices - centre, axis=1).max())
+        return self.derived("radius", _radius)
 
     @property
     def center(self) -> np.ndarray:
         """(3,) bounding-box centre."""
-        return (self.vertices.min(0) + self.vertices.max(0)).astype(np.float64) / 2
+        return self.derived("center", _center).copy()
 
     @property
     def seen_fraction(self) -> float:
@@ -95,6 +135,15 @@ class ObjectMesh:
                 np.add.at(count, mesh.faces[:, k], 1)
             colors = (per_vertex / np.maximum(count, 1)[:, None]).astype(np.uint8)
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors, uncertainty)
+
+
+def _center(m: ObjectMesh) -> np.ndarray:
+    return (m.vertices.min(0) + m.vertices.max(0)).astype(np.float64) / 2
+
+
+def _radius(m: ObjectMesh) -> float:
+    centre = (m.vertices.min(0) + m.vertices.max(0)) / 2
+    return float(np.linalg.norm(m.vertices - centre, axis=1).max())
 
 
 def load_mesh(path: str | Path) -> ObjectMesh:

@@ -416,3 +416,35 @@ def test_recycled_output_buffers_never_alias_live_arrays():
     empty = r.render(mesh, K640, np.stack([pose(np.eye(3), [0.0, 0.0, -1.0])] * 40), 120, 160)
     assert not empty.mask.any() and (empty.face_ids == -1).all() and not empty.depth.any()
     assert not empty.rgb.any() and not empty.uncertainty.any() and not empty.normals.any()
+
+
+# ----------------------------------------------------------------------------------------------
+# the per-mesh cache follows the mesh's version (no content hashing per render)
+
+
+def test_render_cache_follows_the_mesh_version():
+    import copy
+    import pickle
+
+    V, F = icosphere(0.05, 3)
+    mesh = ObjectMesh(V, F)
+    ras = get_rasterizer()
+    T = pose(np.eye(3), [0.0, 0.0, 0.4])[None]
+
+    def unseen_pixels(m):
+        out = ras.render(m, K640, T, 480, 640, maps=("uncertainty",))
+        return int(out.uncertainty.sum())
+
+    assert unseen_pixels(mesh) == 0
+    v0 = mesh.version
+    mesh.uncertainty = np.ones(len(V), np.float32)  # assigning an array gives a new version
+    assert mesh.version != v0 and unseen_pixels(mesh) > 0
+    mesh.uncertainty[:] = 0.0  # an in-place edit is seen once the mesh is told
+    mesh.changed()
+    assert unseen_pixels(mesh) == 0
+    assert mesh.radius == pytest.approx(0.05, rel=0.05)
+    mesh.vertices = mesh.vertices * 2  # derived values follow too
+    assert mesh.radius == pytest.approx(0.10, rel=0.05)
+    # copies and unpickled meshes (another process's counter) never share a version
+    for other in (copy.deepcopy(mesh), copy.copy(mesh), pickle.loads(pickle.dumps(mesh))):
+        assert other.version != mesh.version and other.radius == mesh.radius

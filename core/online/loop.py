@@ -541,7 +541,7 @@ class OnlineRunner:
         else:
             check_mesh_diameter(mesh, s.model_path, "--mesh-scale")
         if s.track_only:
-            mesh.uncertainty[:] = 0.0  # model-based tracking: every vertex counts as seen
+            mesh.uncertainty = np.zeros_like(mesh.uncertainty)  # model-based tracking: every vertex counts as seen
         return mesh
 
     def prepare(self) -> None:

@@ -67,11 +67,13 @@ class ModelCache:
 
     def __init__(self) -> None:
         self._arrays: ModelArrays | None = None
+        self._version = -1
 
     def get(self, mesh: ObjectMesh) -> ModelArrays:
         a = self._arrays
-        if a is None or a.mesh is not mesh or a.vertices.shape[0] != mesh.vertices.shape[0]:
+        if a is None or a.mesh is not mesh or self._version != mesh.version:
             self._arrays = a = model_arrays(mesh)
+            self._version = mesh.version
         return a
 
 

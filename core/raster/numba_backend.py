@@ -46,7 +46,7 @@ UNCERTAIN_THRESHOLD = 0.5
 
 
 # ----------------------------------------------------------------------------------------------
-# mesh preparation (cached per mesh content)
+# mesh preparation (cached per mesh version)
 
 
 @dataclass
@@ -60,11 +60,21 @@ class _Prepared:
     closed_sign: int  # +1 closed outward, -1 closed inward, 0 open / inconsistent
 
 
-_CACHE: dict[bytes, _Prepared] = {}
+_CACHE: dict[object, _Prepared] = {}
 _CACHE_MAX = 8
 
 
-def _mesh_key(mesh: ObjectMesh) -> bytes:
+def _mesh_key(mesh: ObjectMesh) -> object:
+    """The mesh's :attr:`~core.mesh.ObjectMesh.version` (unique to its content in this process); a content hash
+    for mesh-like objects without one. Hashing the four arrays cost about 1.3 ms a render on the 16k-face scan,
+    two to three renders a tracked frame (docs/speed.md)."""
+    version = getattr(mesh, "version", None)
+    if version is not None:
+        return version
+    return _content_key(mesh)
+
+
+def _content_key(mesh) -> bytes:
     h = hashlib.blake2b(digest_size=16)
     for a in (mesh.vertices, mesh.faces, mesh.colors, mesh.uncertainty):
         h.update(np.ascontiguousarray(a).view(np.uint8).reshape(-1))
@@ -146,7 +156,7 @@ def _face_order(vertices: np.ndarray, faces: np.ndarray, bins: int = 4) -> np.nd
 
 
 def prepare_mesh(mesh: ObjectMesh) -> _Prepared:
-    """Per-mesh arrays the kernels use, cached by mesh content (a changed mesh is re-prepared)."""
+    """Per-mesh arrays the kernels use, cached by mesh version (a changed mesh is re-prepared)."""
     key = _mesh_key(mesh)
     hit = _CACHE.get(key)
     if hit is not None:
