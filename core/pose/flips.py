@@ -130,6 +130,24 @@ class _Crop:
     geometry: np.ndarray
     """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen alike."""
 
+    def take(self, rows: list[int]) -> "_Crop":
+        """The crop of the poses ``rows`` (the first must be the pose the crop is centred on)."""
+        return _Crop([self.inliers[k] for k in rows], [self.ab[k] for k in rows], self.ab_obs, self.obs_rgb,
+                     [self.rend_rgb[k] for k in rows], self.geometry[rows])
+
+
+def _rows_of(P: np.ndarray, Q: np.ndarray) -> list[int] | None:
+    """Row of ``Q`` equal to each pose of ``P``, with ``P[0]`` as ``Q[0]`` (the crop's centre); None if any is missing."""
+    if not np.array_equal(P[0], Q[0]):
+        return None
+    rows = []
+    for pose in P:
+        hit = np.flatnonzero(np.all(Q == pose, axis=(1, 2)))
+        if hit.size == 0:
+            return None
+        rows.append(int(hit[0]))
+    return rows
+
 
 class FlipTest:
     """Pairwise appearance comparison of poses in one common crop (see the module docstring).
@@ -153,9 +171,26 @@ class FlipTest:
         self.disagree = float(disagree)
         self.cap = float(cap)
         self._models = ModelCache()
+        self._last: tuple | None = None
 
     def _prepare(self, model: ObjectMesh, obs, P: np.ndarray) -> "_Crop":
-        """Renders of poses P (N, 4, 4) and the frame in one crop around P[0]."""
+        """Renders of poses P (N, 4, 4) and the frame in one crop around P[0].
+
+        The last call's crop is kept: a flip check asks for the geometry of a pose and its flips, then compares
+        some of them and explains the pose, all on one frame and model. Every pose's part of a crop depends only on
+        that pose and the crop's centre, so a subset is the same as a new crop of it (and the renders are not
+        made three times).
+        """
+        last = self._last
+        if last is not None and last[0] is obs and last[1] is model and last[2] == model.version:
+            rows = _rows_of(P, last[3])
+            if rows is not None:
+                return last[4].take(rows)
+        crop = self._render(model, obs, P)
+        self._last = (obs, model, model.version, P.copy(), crop)
+        return crop
+
+    def _render(self, model: ObjectMesh, obs, P: np.ndarray) -> "_Crop":
         import cv2
 
         m = self._models.get(model)
