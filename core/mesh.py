@@ -146,6 +146,24 @@ def _radius(m: ObjectMesh) -> float:
     return float(np.linalg.norm(m.vertices - centre, axis=1).max())
 
 
+def _load_single(trimesh, path: Path):
+    """``trimesh.load(path, process=False, force="mesh")`` without its copy of a file's only mesh.
+
+    ``force="mesh"`` bakes every mesh of the file's scene into a new one; for a file of one mesh in place that
+    is a deep copy of it, texture image included (0.75 s of the 1.3 s that loading the textured YCB scan took,
+    under load). The mesh itself is the same, so it is returned as it is, with the file's metadata.
+    """
+    scene = trimesh.load_scene(path, process=False)
+    nodes = scene.graph.nodes_geometry
+    if len(scene.geometry) == 1 and len(nodes) == 1:
+        transform, name = scene.graph[nodes[0]]
+        geom = scene.geometry[name]
+        if isinstance(geom, trimesh.Trimesh) and np.array_equal(transform, np.eye(4)):
+            geom.metadata.update(scene.metadata)
+            return geom
+    return scene.to_mesh()
+
+
 def load_mesh(path: str | Path) -> ObjectMesh:
     """Load a mesh file (PLY, OBJ, GLB, ...) as an :class:`ObjectMesh`.
 
@@ -160,7 +178,7 @@ def load_mesh(path: str | Path) -> ObjectMesh:
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
     try:
-        loaded = trimesh.load(path, process=False, force="mesh")
+        loaded = _load_single(trimesh, path)
     except (ValueError, KeyError, IndexError, AttributeError, TypeError, OSError) as e:
         # trimesh's messages do not name the file ("not a mesh" can read as a KeyError)
         raise UserError(f"{path}: cannot read a triangle mesh ({type(e).__name__}: {e})") from None
