@@ -120,13 +120,17 @@ class ObjectMesh:
     @classmethod
     def from_trimesh(cls, mesh, uncertainty: np.ndarray | None = None) -> "ObjectMesh":
         """From a ``trimesh.Trimesh`` (vertex colours, or texture colours sampled per vertex)."""
-        colors = None
         visual = mesh.visual
-        if getattr(visual, "kind", None) == "texture":
+        kind = getattr(visual, "kind", None)
+        colors = _texture_colors(visual) if kind == "texture" else None
+        if kind == "texture" and colors is None:
             visual = visual.to_color()
-        if getattr(visual, "kind", None) == "vertex":
+            kind = getattr(visual, "kind", None)
+        if colors is not None:
+            pass  # sampled from the texture
+        elif kind == "vertex":
             colors = np.asarray(visual.vertex_colors)[:, :3]
-        elif getattr(visual, "kind", None) == "face":
+        elif kind == "face":
             colors = np.asarray(visual.face_colors)[:, :3]
             per_vertex = np.zeros((len(mesh.vertices), 3))
             count = np.zeros(len(mesh.vertices))
@@ -135,6 +139,25 @@ class ObjectMesh:
                 np.add.at(count, mesh.faces[:, k], 1)
             colors = (per_vertex / np.maximum(count, 1)[:, None]).astype(np.uint8)
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors, uncertainty)
+
+
+def _texture_colors(visual) -> np.ndarray | None:
+    """(V, 3) uint8 texture colour at each vertex's UV, as trimesh's ``TextureVisuals.to_color()`` samples it (nearest
+    texel), for a plain image texture in RGB; None for anything else (the caller asks trimesh).
+
+    trimesh converts the whole image to RGBA and copies it first: for the 4096 x 4096 YCB textures that put 245 MiB
+    on the peak memory of ``run --model``; this reads the RGB texels in place (docs/speed.md).
+    """
+    image = getattr(getattr(visual, "material", None), "image", None)
+    uv = getattr(visual, "uv", None)
+    if image is None or uv is None or getattr(image, "mode", None) != "RGB":
+        return None
+    uv = np.asarray(uv, dtype=np.float64)
+    w, h = image.width, image.height
+    x = (uv[:, 0] * (w - 1)) % w
+    y = ((1 - uv[:, 1]) * (h - 1)) % h
+    texels = np.asarray(image)
+    return np.ascontiguousarray(texels[y.round().astype(np.int64) % h, x.round().astype(np.int64) % w], np.uint8)
 
 
 def _center(m: ObjectMesh) -> np.ndarray:
