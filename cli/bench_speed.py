@@ -107,9 +107,13 @@ def bench_sequence(s: BenchSpeedSettings) -> Path:
 # ------------------------------------------------------------------------------------------ one run
 
 
+WARMUP_SDF_STEPS = 20
+"""The online warm-up's initial model: a few steps compile and load the same kernels as 500."""
+
+
 def command(system: str, seq: Path, run_dir: Path, model: Path | None, s: BenchSpeedSettings, peer: dict,
-            max_frames: int) -> list[str]:
-    """The child process's command line."""
+            max_frames: int, warmup: bool = False) -> list[str]:
+    """The child process's command line (``warmup``: the short untimed run)."""
     py = [sys.executable]
     if system == "o3d_model":
         return py + ["-m", f"{PACKAGE}.cli.bench_speed", "peer", str(seq), str(run_dir), json.dumps(peer),
@@ -119,7 +123,10 @@ def command(system: str, seq: Path, run_dir: Path, model: Path | None, s: BenchS
         cmd += ["--model", str(model)]
     if max_frames:
         cmd += ["--max-frames", str(max_frames)]
-    return cmd + shlex.split(s.run_args)
+    cmd += shlex.split(s.run_args)
+    if warmup and system == "online":
+        cmd += ["--sdf-steps", str(WARMUP_SDF_STEPS)]  # the last --sdf-steps wins
+    return cmd
 
 
 def timed_process(cmd: list[str]) -> tuple[float, float, int, float, str]:
@@ -296,7 +303,7 @@ def run(args: argparse.Namespace) -> int:
         if s.warmup:
             for sy in systems:
                 d = runs_root / f"warmup-{sy}"
-                _, wall, rc, _, tail = timed_process(command(sy, seq, d, model, s, peer, 2))
+                _, wall, rc, _, tail = timed_process(command(sy, seq, d, model, s, peer, 2, warmup=True))
                 if rc != 0:
                     raise RuntimeError(f"bench-speed: the warm-up run of {sy} failed (exit {rc}):\n{tail}")
                 print(f"bench-speed: warm-up {sy}: {wall:.1f} s", flush=True)

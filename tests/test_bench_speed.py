@@ -41,3 +41,19 @@ def test_bench_speed_json(tiny_seq, tmp_path, capsys):  # noqa: F811
         assert any("open3d" in n for n in d["notes"]) and d["ratio_to_peer"] == {}
     text = capsys.readouterr().out
     assert "whole run (s)" in text and "peak memory (MiB)" in text
+
+
+def test_commands_of_the_three_systems(tmp_path):
+    from uapose.cli.bench_speed import BenchSpeedSettings, command
+
+    s = BenchSpeedSettings(run_args="--sdf-steps 200")
+    seq, run, scan = tmp_path / "seq", tmp_path / "run", tmp_path / "seq" / "model" / "scan.obj"
+    model = command("model", seq, run, scan, s, {}, 0)
+    assert model[1:4] == ["-m", "uapose", "run"] and model[model.index("--model") + 1] == str(scan)
+    online = command("online", seq, run, scan, s, {}, 0)
+    assert "--model" not in online and online[-2:] == ["--sdf-steps", "200"]
+    # the warm-up: 2 frames, and a short initial model (the last --sdf-steps wins)
+    warm = command("online", seq, run, scan, s, {}, 2, warmup=True)
+    assert warm[warm.index("--max-frames") + 1] == "2" and warm[-2:] == ["--sdf-steps", "20"]
+    peer = command("o3d_model", seq, run, scan, s, {"voxel": 0.005}, 0)
+    assert peer[1:4] == ["-m", "uapose.cli.bench_speed", "peer"]
