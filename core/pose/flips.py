@@ -31,6 +31,7 @@ from ..mesh import ObjectMesh
 from ..se3 import so3_exp
 from ..camera import crop_intrinsics_batch
 from .model_arrays import ModelCache
+from .observation import _single_thread_cv2
 
 AB_CAP = 60.0
 """a*b* distances are truncated here (a wrong colour counts as wrong, however wrong)."""
@@ -186,7 +187,8 @@ class FlipTest:
             rows = _rows_of(P, last[3])
             if rows is not None:
                 return last[4].take(rows)
-        crop = self._render(model, obs, P)
+        with _single_thread_cv2():  # same pixels; OpenCV's thread pool costs more than it saves on 128 px crops
+            crop = self._render(model, obs, P)
         self._last = (obs, model, model.version, P.copy(), crop)
         return crop
 
