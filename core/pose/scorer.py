@@ -43,6 +43,12 @@ from .model_arrays import ModelCache, check_poses
 from .settings import PoseSettings
 
 
+SCORE_CHUNK = 128
+"""Poses rendered and scored at a time. Each pose's figures come from its own render alone, so chunks change
+nothing; all 504 registration hypotheses rendered at once with colour and uncertainty (60 MiB) made scoring the
+peak of ``run --model``'s memory (docs/speed.md)."""
+
+
 @runtime_checkable
 class Scorer(Protocol):
     """Scores a batch of poses of ``model`` against one frame (higher is better)."""
@@ -89,9 +95,13 @@ class RenderCompareScorer:
         m = self._models.get(model)
         size = s.score_size
         Kc = crop_intrinsics_batch(obs.K, P, m.center, m.radius, size, s.crop_margin)
-        r = self.rasterizer.render(model, Kc, P, size, size, maps=("rgb", "uncertainty"))
-        st = score_batch(r.depth, r.mask, r.rgb, r.uncertainty, Kc, obs.K, obs.depth, obs.mask, obs.rgb,
-                         float(obs.mask_area), float(s.score_depth_tol), bool(s.occlusion_aware))
+        st = np.empty((len(P), 7))
+        for a in range(0, len(P), SCORE_CHUNK):
+            b = slice(a, a + SCORE_CHUNK)
+            r = self.rasterizer.render(model, Kc[b], P[b], size, size, maps=("rgb", "uncertainty"))
+            st[b] = score_batch(r.depth, r.mask, r.rgb, r.uncertainty, Kc[b], obs.K, obs.depth, obs.mask, obs.rgb,
+                                float(obs.mask_area), float(s.score_depth_tol), bool(s.occlusion_aware))
+            del r  # its buffers go back to the rasteriser's pool for the next chunk
         iou, seen, unc, fit, color, intensity, n_in = (st[:, i] for i in range(7))
         score = s.score_w_depth * fit + s.score_w_iou * iou + s.score_w_color * color
         # A pose whose centre is behind the camera cannot be right, whatever its render shows.
