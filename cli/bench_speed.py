@@ -20,7 +20,8 @@ Per run, from the run's own records (``RUN/frames.csv``, ``RUN/summary.json``) a
   resident memory (``wait4``'s ``ru_maxrss``).
 
 Reported: the medians over the repeats per system, our/peer ratios, the machine and its load average
-(``docs/speed.md``). A short untimed run of each system first (``--warmup``) fills the numba and file caches.
+(``docs/speed.md``). A short untimed run of each system first (``--warmup``; 2 frames, the online one with a 20-step initial model) fills
+the numba and file caches.
 """
 
 from __future__ import annotations
