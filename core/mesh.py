@@ -7,15 +7,26 @@ which trimesh and Blender both read.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+_DATA_FIELDS = frozenset(("vertices", "faces", "colors", "uncertainty"))
+_VERSIONS = itertools.count(1)
+
 
 @dataclass
 class ObjectMesh:
-    """A triangle mesh in the object frame (metres) with per-vertex colour and uncertainty."""
+    """A triangle mesh in the object frame (metres) with per-vertex colour and uncertainty.
+
+    :attr:`version` identifies the mesh's content within the process: it changes whenever one of the four
+    arrays is assigned, and the caches of what is derived from a mesh (the rasteriser's prepared arrays, the
+    pose engine's model arrays, :attr:`center` and :attr:`radius`) key on it instead of hashing the arrays at
+    every render. An array edited in place (``mesh.uncertainty[:] = 0``) must be followed by
+    :meth:`changed`; assigning a new array (``mesh.uncertainty = u``) needs nothing.
+    """
 
     vertices: np.ndarray
     """(V, 3) float32 positions in metres."""
@@ -46,16 +57,45 @@ class ObjectMesh:
             raise ValueError(
                 f"colors {self.colors.shape} / uncertainty {self.uncertainty.shape} do not match {n} vertices")
 
+    def __setattr__(self, name: str, value) -> None:
+        object.__setattr__(self, name, value)
+        if name in _DATA_FIELDS:
+            self.changed()
+
+    def changed(self) -> None:
+        """Give the mesh a new :attr:`version` (call it after editing one of its arrays in place)."""
+        object.__setattr__(self, "_version", next(_VERSIONS))
+        object.__setattr__(self, "_derived", {})
+
+    @property
+    def version(self) -> int:
+        """Unique in this process to the mesh and its content (see the class docstring); never reused."""
+        return self._version
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_version", "_derived")}
+
+    def __setstate__(self, state: dict) -> None:
+        # A copy or an unpickled mesh (another process's counter) gets a version of its own.
+        self.__dict__.update(state)
+        self.changed()
+
+    def derived(self, key: str, make):
+        """``make(self)``, computed once per :attr:`version` and kept under ``key``."""
+        d = self._derived
+        if key not in d:
+            d[key] = make(self)
+        return d[key]
+
     @property
     def radius(self) -> float:
         """Bounding-sphere radius about the bounding-box centre (metres)."""
-        centre = (self.vertices.min(0) + self.vertices.max(0)) / 2
-        return float(np.linalg.norm(self.vertices - centre, axis=1).max())
+        return self.derived("radius", _radius)
 
     @property
     def center(self) -> np.ndarray:
         """(3,) bounding-box centre."""
-        return (self.vertices.min(0) + self.vertices.max(0)).astype(np.float64) / 2
+        return self.derived("center", _center).copy()
 
     @property
     def seen_fraction(self) -> float:
@@ -80,13 +120,17 @@ class ObjectMesh:
     @classmethod
     def from_trimesh(cls, mesh, uncertainty: np.ndarray | None = None) -> "ObjectMesh":
         """From a ``trimesh.Trimesh`` (vertex colours, or texture colours sampled per vertex)."""
-        colors = None
         visual = mesh.visual
-        if getattr(visual, "kind", None) == "texture":
+        kind = getattr(visual, "kind", None)
+        colors = _texture_colors(visual) if kind == "texture" else None
+        if kind == "texture" and colors is None:
             visual = visual.to_color()
-        if getattr(visual, "kind", None) == "vertex":
+            kind = getattr(visual, "kind", None)
+        if colors is not None:
+            pass  # sampled from the texture
+        elif kind == "vertex":
             colors = np.asarray(visual.vertex_colors)[:, :3]
-        elif getattr(visual, "kind", None) == "face":
+        elif kind == "face":
             colors = np.asarray(visual.face_colors)[:, :3]
             per_vertex = np.zeros((len(mesh.vertices), 3))
             count = np.zeros(len(mesh.vertices))
@@ -95,6 +139,52 @@ class ObjectMesh:
                 np.add.at(count, mesh.faces[:, k], 1)
             colors = (per_vertex / np.maximum(count, 1)[:, None]).astype(np.uint8)
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors, uncertainty)
+
+
+def _texture_colors(visual) -> np.ndarray | None:
+    """(V, 3) uint8 texture colour at each vertex's UV, as trimesh's ``TextureVisuals.to_color()`` samples it (nearest
+    texel), for a plain image texture in RGB; None for anything else (the caller asks trimesh).
+
+    trimesh converts the whole image to RGBA and copies it first: for the 4096 x 4096 YCB textures that put 245 MiB
+    on the peak memory of ``run --model``; this reads the RGB texels in place (docs/speed.md).
+    """
+    image = getattr(getattr(visual, "material", None), "image", None)
+    uv = getattr(visual, "uv", None)
+    if image is None or uv is None or getattr(image, "mode", None) != "RGB":
+        return None
+    uv = np.asarray(uv, dtype=np.float64)
+    w, h = image.width, image.height
+    x = (uv[:, 0] * (w - 1)) % w
+    y = ((1 - uv[:, 1]) * (h - 1)) % h
+    texels = np.asarray(image)
+    return np.ascontiguousarray(texels[y.round().astype(np.int64) % h, x.round().astype(np.int64) % w], np.uint8)
+
+
+def _center(m: ObjectMesh) -> np.ndarray:
+    return (m.vertices.min(0) + m.vertices.max(0)).astype(np.float64) / 2
+
+
+def _radius(m: ObjectMesh) -> float:
+    centre = (m.vertices.min(0) + m.vertices.max(0)) / 2
+    return float(np.linalg.norm(m.vertices - centre, axis=1).max())
+
+
+def _load_single(trimesh, path: Path):
+    """``trimesh.load(path, process=False, force="mesh")`` without its copy of a file's only mesh.
+
+    ``force="mesh"`` bakes every mesh of the file's scene into a new one; for a file of one mesh in place that
+    is a deep copy of it, texture image included (0.75 s of the 1.3 s that loading the textured YCB scan took,
+    under load). The mesh itself is the same, so it is returned as it is, with the file's metadata.
+    """
+    scene = trimesh.load_scene(path, process=False)
+    nodes = scene.graph.nodes_geometry
+    if len(scene.geometry) == 1 and len(nodes) == 1:
+        transform, name = scene.graph[nodes[0]]
+        geom = scene.geometry[name]
+        if isinstance(geom, trimesh.Trimesh) and np.array_equal(transform, np.eye(4)):
+            geom.metadata.update(scene.metadata)
+            return geom
+    return scene.to_mesh()
 
 
 def load_mesh(path: str | Path) -> ObjectMesh:
@@ -111,7 +201,7 @@ def load_mesh(path: str | Path) -> ObjectMesh:
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
     try:
-        loaded = trimesh.load(path, process=False, force="mesh")
+        loaded = _load_single(trimesh, path)
     except (ValueError, KeyError, IndexError, AttributeError, TypeError, OSError) as e:
         # trimesh's messages do not name the file ("not a mesh" can read as a KeyError)
         raise UserError(f"{path}: cannot read a triangle mesh ({type(e).__name__}: {e})") from None

@@ -541,7 +541,7 @@ class OnlineRunner:
         else:
             check_mesh_diameter(mesh, s.model_path, "--mesh-scale")
         if s.track_only:
-            mesh.uncertainty[:] = 0.0  # model-based tracking: every vertex counts as seen
+            mesh.uncertainty = np.zeros_like(mesh.uncertainty)  # model-based tracking: every vertex counts as seen
         return mesh
 
     def prepare(self) -> None:
@@ -703,6 +703,8 @@ class OnlineRunner:
         s = self.settings
         i = self.index
         t0 = time.perf_counter()
+        # when this process began work on frames (bench-speed: start-up = this less the process's start)
+        self.timings.setdefault("first_frame_unix", time.time())
         applied = self._poll_background(i)
 
         try:
