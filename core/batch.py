@@ -408,12 +408,12 @@ def tqdm_progress(desc: str) -> tuple[Callable[[Progress], None], Callable[[], N
             # to a log file: a line when a task ends, or once a minute, not one every 2 s
             bar["bar"] = tqdm(total=p.total, desc=desc, unit="task", dynamic_ncols=True,
                               mininterval=0.1 if tty else 60.0)
-            bar["n"] = -1
+            bar["n"], bar["t"] = -1, 0.0
         b = bar["bar"]
         n = p.done + p.failed
-        if not tty and n == bar["n"] and time.time() - b.last_print_t < 60.0:
+        if not tty and n == bar["n"] and time.monotonic() - bar["t"] < 60.0:
             return
-        bar["n"] = n
+        bar["n"], bar["t"] = n, time.monotonic()
         b.n = n
         b.set_postfix_str(f"running {p.running}, failed {p.failed}", refresh=False)
         if p.last is not None and p.last.get("status") == "failed":
