@@ -647,7 +647,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--masks", choices=MASK_MODES, default="given",
                    help="test-frame masks: every frame's rendered mask (given), frame 0's only, the rest tracked "
                         "(first), or segmenter-like masks with lost frames tracked (segmenter)")
-    p.add_argument("--status", action="store_true", help="only print where the run in --out stands (done / failed / not finished)")
+    p.add_argument("--status", action="store_true", help="only print where the run in --out stands (done / running where / failed / not started)")
     add_dataclass_arguments(p, BenchSettings)
     add_dataclass_arguments(p, ClusterSettings)
     add_dataclass_arguments(p, PeerSettings, prefix="peer-")

@@ -86,6 +86,29 @@ class TaskStore:
     def failed_path(self, key: str) -> Path:
         return self.root / "tasks" / f"{key}.failed.json"
 
+    def running_path(self, key: str) -> Path:
+        """Written when a task starts, removed when it ends: ``--status`` lists what runs where."""
+        return self.root / "tasks" / f"{key}.running.json"
+
+    def running(self, key: str) -> dict | None:
+        """Where and since when the task runs; None when it does not (a marker whose process on this host
+        is gone is stale: a killed run)."""
+        import json
+
+        p = self.running_path(key)
+        try:
+            rec = json.loads(p.read_text())
+        except (OSError, ValueError):
+            return None
+        if rec.get("host") == socket.gethostname():
+            try:
+                os.kill(int(rec["pid"]), 0)
+            except (ProcessLookupError, ValueError, KeyError):
+                return None
+            except PermissionError:
+                pass
+        return rec
+
     def done(self, key: str) -> dict | None:
         """The record of a finished task, None when it has not finished."""
         import json
@@ -113,15 +136,18 @@ class TaskStore:
         if not plan_path.is_file():
             raise UserError(f"{plan_path}: missing (no batch or bench was started with --out {self.root})")
         plan = json.loads(plan_path.read_text())["tasks"]
-        done, failed, pending = [], [], []
+        done, failed, running, pending = [], [], [], []
         for t in plan:
             if self.path(t["key"]).is_file():
                 done.append(t)
+            elif (r := self.running(t["key"])) is not None:
+                running.append({**t, "where": f"{r.get('host')} pid {r.get('pid')} ({r.get('worker')})",
+                                "started": r.get("started")})
             elif (f := self.failure(t["key"])) is not None:
                 failed.append({**t, "error": f.get("error")})
             else:
                 pending.append(t)
-        return {"n_tasks": len(plan), "done": done, "failed": failed, "pending": pending}
+        return {"n_tasks": len(plan), "done": done, "failed": failed, "running": running, "pending": pending}
 
 
 def _mkdirs(path: Path) -> None:
@@ -169,9 +195,12 @@ def execute(task: Task, store_root: str, run_id: str, *dep_records: dict) -> dic
     t = time.perf_counter()
     base = {"key": task.key, "label": task.label, "kind": task.kind, "run_id": run_id, **_where(),
             "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(started))}
+    _mkdirs(store.running_path(task.key))
+    atomic_write_json(store.running_path(task.key), base)
     try:
         result = task.fn(**task.kwargs, **args)
     except BaseException as e:
+        store.running_path(task.key).unlink(missing_ok=True)
         _mkdirs(store.failed_path(task.key))
         atomic_write_json(store.failed_path(task.key), {
             **base, "status": "failed", "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc(),
@@ -182,6 +211,7 @@ def execute(task: Task, store_root: str, run_id: str, *dep_records: dict) -> dic
     _mkdirs(store.path(task.key))
     atomic_write_json(store.path(task.key), record)
     store.failed_path(task.key).unlink(missing_ok=True)
+    store.running_path(task.key).unlink(missing_ok=True)
     return record
 
 
@@ -440,10 +470,11 @@ def failures_text(outcome: BatchOutcome) -> str:
 def status_text(store: TaskStore) -> str:
     """One screen on where a run stands (``--status``)."""
     s = store.status()
-    lines = [f"{store.root}: {len(s['done'])} of {s['n_tasks']} tasks done, {len(s['failed'])} failed, "
-             f"{len(s['pending'])} not finished"]
+    lines = [f"{store.root}: {len(s['done'])} of {s['n_tasks']} tasks done, {len(s['running'])} running, "
+             f"{len(s['failed'])} failed, {len(s['pending'])} not started"]
+    lines += [f"  running: {t['label']} on {t['where']} since {t['started']}" for t in s["running"]]
     lines += [f"  failed: {t['label']}: {t['error']}" for t in s["failed"]]
-    lines += [f"  not finished: {t['label']}" for t in s["pending"][:20]]
+    lines += [f"  not started: {t['label']}" for t in s["pending"][:20]]
     if len(s["pending"]) > 20:
         lines.append(f"  ... and {len(s['pending']) - 20} more")
     return "\n".join(lines)

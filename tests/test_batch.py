@@ -135,3 +135,34 @@ def test_estimate_from_task_times():
     assert rows[1] == pytest.approx(100 * 1020 / 3600)  # 100 sequences x 1020 s of work each
     assert rows[4] == pytest.approx(100 * 1020 / 4 / 3600)
     assert rows[1000] == pytest.approx(2000 / 3600)  # never below the longest task
+
+
+def test_status_says_what_runs_where_and_ignores_a_dead_runs_marker(tmp_path):
+    import json
+    import subprocess
+
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    store = TaskStore(tmp_path / "out")
+    tasks = [Task("sq/5", "square 5", "square", square, {"x": 5, "marks": str(marks), "key": "sq_5", "sleep": 3.0}),
+             Task("sq/6", "square 6", "square", square, {"x": 6, "marks": str(marks), "key": "sq_6"})]
+    runner = threading.Thread(target=run_tasks, args=(tasks, store, ClusterSettings(cluster="none")))
+    runner.start()
+    seen = None
+    for _ in range(100):
+        time.sleep(0.05)
+        seen = store.status()
+        if seen["running"]:
+            break
+    runner.join()
+    assert [t["key"] for t in seen["running"]] == ["sq/5"]
+    assert str(os.getpid()) in seen["running"][0]["where"] and seen["running"][0]["started"]
+    after = store.status()
+    assert after["running"] == [] and len(after["done"]) == 2
+    # a marker left by a process that is gone (a killed run) is not "running"
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = store.running_path("sq/6")
+    stale.write_text(json.dumps({"host": __import__("socket").gethostname(), "pid": int(gone.stdout), "worker": "local",
+                                 "started": "2026-01-01 00:00:00"}))
+    store.path("sq/6").unlink()
+    assert store.running("sq/6") is None and [t["key"] for t in store.status()["pending"]] == ["sq/6"]
