@@ -394,8 +394,12 @@ def results_markdown(results: dict) -> str:
     if tasks:
         lines += ["", "## Tasks: time and worker", "",
                   f"Cluster: `{results.get('cluster')}`; wall time of the whole command {_f(results.get('total_s'), 0)} s. "
-                  "Tasks finished by an earlier command are marked *(earlier)*.", "",
-                  "| task | kind | worker | host | wall (s) | peak RSS (MB) |", "|---|---|---|---|---|---|"]
+                  "Tasks finished by an earlier command are marked *(earlier)*.", ""]
+        codes = sorted({t.get("code") or "unknown" for t in tasks})
+        if len(codes) > 1:  # keys name inputs and settings, not code: say when the table mixes code versions
+            lines += [f"**These results come from {len(codes)} code versions** ({', '.join(codes)}): rerun with "
+                      "`--force` (or into a new `--out`) for a table from one.", ""]
+        lines += ["| task | kind | worker | host | wall (s) | peak RSS (MB) |", "|---|---|---|---|---|---|"]
         for t in tasks:
             lines.append(f"| {t['label']}{' *(earlier)*' if t.get('earlier') else ''} | {t['kind']} | {t['worker']} | "
                          f"{t['host']} | {_f(t['wall_s'], 1)} | {_f(t.get('peak_rss_mb'), 0)} |")

@@ -22,6 +22,7 @@ one worker per ``threads`` cores.
 
 from __future__ import annotations
 
+import functools
 import os
 import socket
 import sys
@@ -157,6 +158,23 @@ def _mkdirs(path: Path) -> None:
 # ------------------------------------------------------------------------------------------ one task
 
 
+@functools.cache
+def code_version() -> str:
+    """The package's version and, in a git checkout, its commit (``0.2.0+233986d``, ``-dirty`` with local
+    changes): task keys name inputs and settings, not code, so each record says which code made it."""
+    import subprocess
+
+    from .. import __version__
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=7"],
+                             capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    return f"{__version__}+{rev}" if rev else __version__
+
+
 def _where() -> dict:
     try:
         from distributed import get_worker
@@ -164,7 +182,7 @@ def _where() -> dict:
         worker = get_worker().address
     except (ImportError, ValueError):
         worker = "local"
-    return {"worker": worker, "host": socket.gethostname(), "pid": os.getpid()}
+    return {"worker": worker, "host": socket.gethostname(), "pid": os.getpid(), "code": code_version()}
 
 
 def _peak_rss_mb() -> float | None:
@@ -515,7 +533,8 @@ def estimate(records: dict, n_units: int, target: int = 100, workers: tuple[int,
 def task_table(records: dict) -> list[dict]:
     """One row per finished task: label, kind, worker, host, wall time, peak memory (for the report)."""
     return [{"key": r.get("key"), "label": r.get("label"), "kind": r.get("kind"), "worker": r.get("worker"), "host": r.get("host"),
-             "wall_s": r.get("wall_s"), "peak_rss_mb": r.get("peak_rss_mb"), "started": r.get("started")}
+             "wall_s": r.get("wall_s"), "peak_rss_mb": r.get("peak_rss_mb"), "started": r.get("started"),
+             "code": r.get("code")}
             for r in records.values()]
 
 

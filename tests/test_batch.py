@@ -166,3 +166,16 @@ def test_status_says_what_runs_where_and_ignores_a_dead_runs_marker(tmp_path):
                                  "started": "2026-01-01 00:00:00"}))
     store.path("sq/6").unlink()
     assert store.running("sq/6") is None and [t["key"] for t in store.status()["pending"]] == ["sq/6"]
+
+
+def test_each_record_says_which_code_made_it(tmp_path):
+    from uapose import __version__
+    from uapose.core.batch import code_version
+
+    store = TaskStore(tmp_path / "out")
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    run_tasks([Task("sq/7", "square 7", "square", square, {"x": 7, "marks": str(marks), "key": "sq_7"})], store,
+              ClusterSettings(cluster="none"))
+    code = store.done("sq/7")["code"]
+    assert code == code_version() and code.startswith(__version__)
