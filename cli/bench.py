@@ -406,8 +406,10 @@ def results_markdown(results: dict) -> str:
     est = results.get("estimate") or []
     if est:
         lines += ["", "## Estimated time for 100 such sequences", "",
-                  f"From this command's task times (all tasks run now, {_f(est[0]['per_unit_s'], 0)} s of task time per "
-                  "sequence; measured on a shared machine, so the figures lean high): max(100 x that / N, the longest task).",
+                  f"From the recorded time of every task ({_f(est[0]['per_unit_s'], 0)} s of task time per sequence, "
+                  f"{results.get('n_skipped', 0)} of the tasks finished by earlier commands; a render or model found in "
+                  "the cache counts the seconds it took to find; measured on a shared machine, so the figures lean high): "
+                  "max(100 x that / N, the longest task).",
                   "", "| workers (2 cores each) | hours |", "|---|---|"]
         lines += [f"| {e['workers']} | {_f(e['hours'], 1)} |" for e in est]
     failed = results.get("failed") or {}
@@ -737,10 +739,11 @@ def run(args: argparse.Namespace) -> int:
     results["variants"] = aggregate(per_run)
     plots = plot_all(per_run, {name: {v: bp.runs[(name, v)][1] for v in variants if name in per_run.get(v, {})}
                                for name in bp.sequences}, out)
-    ran_now = {k: outcome.records[k] for k in outcome.ran}
+    # Every planned task's record, whichever command ran it (a suite resumed over several sessions counts too).
+    complete = len(outcome.records) == len(bp.tasks) and not outcome.failed
     results.update({**outcome_fields(outcome), "plots": plots, "total_s": time.perf_counter() - t_all,
                     "n_tasks": len(bp.tasks),
-                    "estimate": estimate(ran_now, len(bp.sequences)) if len(ran_now) == len(bp.tasks) else []})
+                    "estimate": estimate(outcome.records, len(bp.sequences)) if complete else []})
     write_results(out, results)
     print((out / "report.md").read_text())
     return finish(outcome, f"bench ({results['total_s'] / 60:.1f} min)", f"{out / 'results.json'}, {out / 'report.md'}")
