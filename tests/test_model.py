@@ -293,9 +293,11 @@ def _carving_scene(hand: bool = False):
         f = render_box(BOX_CENTER, BOX_HALF, K, T, 128, 96, name=f"{i:06d}")
         depth = np.where(f.mask, f.depth, 0.8).astype(np.float32)  # the wall: a reading outside the mask
         mask = f.mask.copy()
-        if hand:  # a hand in front of the box's centre, left out of the mask as a segmenter would
+        if hand:  # a hand in front of the box's centre, left out of the mask as a segmenter would,
+            # with the strip of lost readings a depth sensor leaves along its edge
+            depth[37:59, 53:75] = 0
             depth[40:56, 56:72] = 0.15
-            mask[40:56, 56:72] = False
+            mask[37:59, 53:75] = False
         depth[0:4, :] = 0  # a few pixels without a reading
         f.depth, f.mask = depth, mask
         views.append(f)
@@ -342,5 +344,6 @@ def test_free_space_carving_does_not_cut_what_a_hand_hides():
     carve_free_space(volume, norm, views, margin_m=0.01)
     mesh = ObjectMesh(*marching_cubes(volume, norm))
     after = get_rasterizer().render(mesh, K, views[0].pose[None], 96, 128, maps=()).mask[0]
-    # the box behind the hand (outside the mask, but the hand's depth is in front of it) is still there
-    assert after[42:54, 58:70].all()
+    # the box behind the hand and its dropout strip (outside the mask, but the hand's depth is in front of it)
+    # is still there
+    assert after[38:58, 54:74].all()

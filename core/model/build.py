@@ -195,7 +195,8 @@ def _build(views, settings: ModelSettings, weights, progress, rasterizer, uncert
     t = time.perf_counter()
     volume = sdf_volume(net, settings.mc_resolution)
     if settings.carve_free_space:
-        stats["carved_nodes"] = carve_free_space(volume, norm, views, settings.truncation)
+        stats["carved_nodes"] = carve_free_space(volume, norm, views, settings.truncation,
+                                                 gap_px=settings.carve_gap_px)
     vertices, faces = marching_cubes(volume, norm)
     stats["mc_s"] = time.perf_counter() - t
     say(f"marching cubes: {len(vertices)} vertices, {len(faces)} faces ({stats['mc_s']:.1f} s)")

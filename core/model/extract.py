@@ -51,16 +51,20 @@ def sdf_volume(net: SDFNetwork, resolution: int, chunk: int = 1 << 17, coarse_fa
     return vol.numpy().astype(np.float32)
 
 
-def carve_free_space(volume: np.ndarray, norm: Normalization, views, margin_m: float, mask_margin_px: int = 2) -> int:
+def carve_free_space(volume: np.ndarray, norm: Normalization, views, margin_m: float, mask_margin_px: int = 2,
+                     gap_px: int = 6) -> int:
     """Mark grid nodes that some view shows to be empty as outside, in place; returns how many.
 
     A node is free when it projects into a view onto a pixel where
 
     - the nearest valid depth reading among the pixel and its 8 neighbours lies more than
       ``margin_m`` behind the node (the camera sees past it), or
-    - there is no reading and the pixel lies more than ``mask_margin_px`` outside the object mask
-      (a ray into the far background, out of the sensor's range: empty along its length, as the
-      training's background rays take it).
+    - there is no reading within ``gap_px`` pixels and the pixel lies more than ``mask_margin_px``
+      outside the object mask (a ray into the far background, out of the sensor's range: empty
+      along its length, as the training's background rays take it). A pixel without a reading
+      but with one nearby is a dropout strip (depth sensors lose the pixels along depth jumps, a
+      few wide): it takes the nearest reading around it, so the strip along a hand's edge in
+      front of the object does not cut a groove through the object behind it.
 
     With readings this is depth-only: a part the mask missed is not carved (its inside lies behind
     the observed surface), nor an object part that a hand in front of it hides. The training's
@@ -75,6 +79,7 @@ def carve_free_space(volume: np.ndarray, norm: Normalization, views, margin_m: f
             K (3, 3) and pose (4, 4) object-to-camera.
         margin_m: how far in front of the observed depth a node must lie to count as free (metres).
         mask_margin_px: how far outside the mask a pixel without a reading must be to carve its ray.
+        gap_px: a pixel without a reading within this many pixels of one takes the nearest reading.
     """
     import cv2
 
@@ -89,8 +94,12 @@ def carve_free_space(volume: np.ndarray, norm: Normalization, views, margin_m: f
     grow = np.ones((2 * mask_margin_px + 1,) * 2, np.uint8)
     for v in views:
         valid = np.isfinite(v.depth) & (v.depth > 0)
-        nearest = cv2.erode(np.where(valid, v.depth, np.inf).astype(np.float32), np.ones((3, 3), np.uint8))
-        open_ray = ~valid & ~cv2.dilate(np.asarray(v.mask, np.uint8), grow).astype(bool)
+        readings = np.where(valid, v.depth, np.inf).astype(np.float32)
+        nearest = cv2.erode(readings, np.ones((3, 3), np.uint8))
+        gap = ~valid
+        bridged = cv2.erode(readings, np.ones((2 * gap_px + 1,) * 2, np.uint8))
+        nearest[gap] = bridged[gap]  # dropout strips take the nearest reading around them
+        open_ray = ~np.isfinite(nearest) & ~cv2.dilate(np.asarray(v.mask, np.uint8), grow).astype(bool)
         h, w = valid.shape
         K = np.asarray(v.K, np.float64)
         T = np.asarray(v.pose, np.float64)

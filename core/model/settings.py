@@ -49,6 +49,9 @@ class ModelSettings:
     carve_free_space: bool = field(default=True, metadata={
         "help": "before marching cubes, mark grid nodes that a view's depth shows empty (more than the truncation "
                 "in front of it) as outside (docs/model.md)"})
+    carve_gap_px: int = field(default=6, metadata={
+        "help": "carving: a pixel without a depth reading within this many pixels of one takes the nearest reading "
+                "(a dropout strip along a depth jump); farther from any it is far background"})
     mc_resolution: int = field(default=128, metadata={"help": "marching-cubes grid nodes per axis over the cube"})
     visibility_tolerance: float = field(default=0.0, metadata={
         "help": "z-buffer tolerance (m) of the seen test at normal incidence; 0: 2 percent of the mesh radius, at least 2 mm"})
