@@ -183,7 +183,7 @@ class ModalStandIn:
 TIMER = SimpleNamespace(type="TIMER", value="NOTHING")
 
 
-def _tick_until(op, ctx, condition, what: str, limit: float = 30.0):
+def _tick_until(op, ctx, condition, what: str, limit: float = 120.0):  # a cold first start under load is slow
     t0 = time.perf_counter()
     result = {"RUNNING_MODAL"}
     while not condition() and result == {"RUNNING_MODAL"}:

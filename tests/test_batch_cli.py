@@ -64,4 +64,4 @@ def test_batch_matches_plain_runs_and_rerun_does_nothing(tiny_seq, tmp_path, clu
     capsys.readouterr()
     assert main(["batch", "--out", str(out), "--status"]) == 0
     status = capsys.readouterr().out
-    assert "2 of 3 tasks done, 1 failed" in status and "missing_seq" in status
+    assert "2 of 3 tasks done, 0 running, 1 failed" in status and "missing_seq" in status
