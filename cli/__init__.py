@@ -68,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser, modules = build_parser()
     args = parser.parse_args(argv)
+    # Ctrl-C (the add-on's Stop sends SIGINT) must raise KeyboardInterrupt so the RUN is saved as interrupted.
+    # A process started in the background of a non-interactive shell inherits SIGINT ignored, and Python
+    # then never installs its handler: install it here.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     if hasattr(signal, "SIGBREAK"):
         # Windows: the Blender add-on stops a run with CTRL_BREAK_EVENT (a console process group gets no
         # SIGINT from another process); treat it as Ctrl-C so the RUN is saved as interrupted.

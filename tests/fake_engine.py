@@ -8,6 +8,7 @@ interrupted and exits 130, as ``uapose run`` does. Every argv is appended to ``R
 """
 
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -54,6 +55,7 @@ if args[:1] == ["run"]:
     names = [f"{i:06d}" for i in range(D.N_FRAMES)]
     rebuilds: list = []
     i = 0
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # as the real engine (cli/__init__.py)
     try:
         D.write_ply(run / "model" / "initial.ply", D.model_mesh(0))
         for i in range(D.N_FRAMES):
