@@ -27,7 +27,6 @@ the numba and file caches.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -153,11 +152,6 @@ def timed_process(cmd: list[str]) -> tuple[float, float, int, float, str]:
     return t0, wall, int(proc.returncode), float(rss), tail
 
 
-def _rows(run_dir: Path) -> list[dict]:
-    with open(run_dir / "frames.csv", newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def _f(v) -> float:
     try:
         return float(v)
@@ -181,8 +175,10 @@ def _p95(xs: list[float]) -> float | None:
 
 def run_figures(system: str, run_dir: Path, t_launch: float, wall: float, rss: float) -> dict:
     """The figures of one finished run from its frames.csv and summary.json (see the module docstring)."""
-    summary = json.loads((run_dir / "summary.json").read_text())
-    rows = _rows(run_dir)
+    from ..core.run_folder import read_frames_csv, read_summary
+
+    summary = read_summary(run_dir)
+    rows = read_frames_csv(run_dir)
     t = summary.get("timings") or {}
     ms = [_f(r.get("ms")) for r in rows]
     rebuild_ms = [_f(r.get("rebuild_ms")) for r in rows if _f(r.get("rebuild_ms")) > 0]

@@ -121,24 +121,28 @@ class ObjectMesh:
     def from_trimesh(cls, mesh, uncertainty: np.ndarray | None = None) -> "ObjectMesh":
         """From a ``trimesh.Trimesh`` (vertex colours, or texture colours sampled per vertex)."""
         visual = mesh.visual
-        kind = getattr(visual, "kind", None)
-        colors = _texture_colors(visual) if kind == "texture" else None
-        if kind == "texture" and colors is None:
-            visual = visual.to_color()
-            kind = getattr(visual, "kind", None)
-        if colors is not None:
-            pass  # sampled from the texture
-        elif kind == "vertex":
-            colors = np.asarray(visual.vertex_colors)[:, :3]
-        elif kind == "face":
-            colors = np.asarray(visual.face_colors)[:, :3]
-            per_vertex = np.zeros((len(mesh.vertices), 3))
-            count = np.zeros(len(mesh.vertices))
-            for k in range(3):
-                np.add.at(per_vertex, mesh.faces[:, k], colors)
-                np.add.at(count, mesh.faces[:, k], 1)
-            colors = (per_vertex / np.maximum(count, 1)[:, None]).astype(np.uint8)
+        texture = getattr(visual, "kind", None) == "texture"
+        colors = _texture_colors(visual) if texture else None
+        if colors is None:  # vertex or face colours, or a texture that is not a plain RGB image (trimesh samples it)
+            colors = _visual_colors(visual.to_color() if texture else visual, mesh.faces, len(mesh.vertices))
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors, uncertainty)
+
+
+def _visual_colors(visual, faces: np.ndarray, n_vertices: int) -> np.ndarray | None:
+    """(V, 3) uint8 vertex colours of a trimesh colour visual: its vertex colours, or face colours averaged over
+    each vertex's faces; None when it has neither."""
+    kind = getattr(visual, "kind", None)
+    if kind == "vertex":
+        return np.asarray(visual.vertex_colors)[:, :3]
+    if kind != "face":
+        return None
+    colors = np.asarray(visual.face_colors)[:, :3]
+    per_vertex = np.zeros((n_vertices, 3))
+    count = np.zeros(n_vertices)
+    for k in range(3):
+        np.add.at(per_vertex, faces[:, k], colors)
+        np.add.at(count, faces[:, k], 1)
+    return (per_vertex / np.maximum(count, 1)[:, None]).astype(np.uint8)
 
 
 def _texture_colors(visual) -> np.ndarray | None:
