@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench-pose": ("bench_pose", "benchmark registration and tracking"),
     "bench-masks": ("bench_masks", "mask tracking from the first mask only: IoU and time per sequence"),
     "bench-speed": ("bench_speed", "whole runs timed side by side: run --model, the online run, the Open3D peer"),
+    "bench-drift": ("bench_drift", "refine from the true pose again and again: how far the refiner walks, per term"),
     "bench-real": ("bench_real", "pose estimation on real YCB-Video frames (model-based and from 2 references)"),
     "ycbv-model": ("ycbv_model", "write a shared YCB scan moved into the YCB-Video object frame"),
     "scene": ("scene", "build a Blender results scene (.blend and a Workbench render) from a RUN"),
