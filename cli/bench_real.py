@@ -13,7 +13,8 @@ shared YCB scan (moved into the YCB-Video frame, ``core.datasets.ycbv.ycbv_model
 Per case: ``add_auc``, ``adds_auc`` (0-10 cm, SPEC section 7), ``register_s`` (frame 0),
 ``track_ms`` (median tracked frame, rebuild frames excluded), ``n_ambiguous`` (frames flagged
 ambiguous), ``refs``; model-based cases also ``depth_fit_mm`` / ``gt_depth_fit_mm``: the median
-|rendered - observed| depth of the scan at the estimate and at the annotated pose (real annotations
+|rendered - observed| depth of the scan at the estimate and at the annotated pose, and ``colour_votes``: on how many
+frames the frame's colours side with the estimate or the annotation (:func:`depth_fit`) (real annotations
 are not exact: where the estimate fits the sensor better than the annotation, ADD measures the latter). Printed as each case ends and written to ``--json`` after every case; RUN
 folders go under ``--out`` (default a temporary folder).
 """
@@ -113,29 +114,52 @@ def _case(seq, run_dir: Path, online, pose_settings, model_settings) -> dict:
         "n_frames": r["n_frames"],
     }
     if online.start == "model":
-        out.update(depth_fit(seq, run_dir, online.model_path))
+        out.update(depth_fit(seq, run_dir, online.model_path, pose_settings))
     return out
 
 
-def depth_fit(seq, run_dir: Path, model_path: str) -> dict:
-    """Median over frames of each pose's depth fit (``core.evaluation.depth_fit_mm``): the estimate's
-    (``depth_fit_mm``) and the annotation's (``gt_depth_fit_mm``), so a case whose ADD is limited by the
-    annotation rather than the estimate shows it."""
+def depth_fit(seq, run_dir: Path, model_path: str, pose_settings=None) -> dict:
+    """Does the frame side with the estimate or with the annotation? Per frame, both poses of the scan:
+
+    - ``depth_fit_mm`` / ``gt_depth_fit_mm``: median over frames of each pose's depth fit
+      (``core.evaluation.depth_fit_mm``);
+    - ``colour_votes``: on frames where the two poses differ (over 1 degree or 2 mm), the flip test's two colour
+      votes (``core.pose.flips.FlipTest.compare``: white-balanced a*b* and fitted colour, on the pixels where the
+      two renders differ) counted as frames for the ``estimate``, for the ``annotation``, or ``undecided``.
+
+    So a case whose ADD is limited by the annotation rather than the estimate shows it (real annotations are not
+    exact)."""
     from ..core.evaluation import depth_fit_mm
     from ..core.mesh import load_mesh
+    from ..core.pose.flips import FlipTest
+    from ..core.pose.settings import PoseSettings
+    from ..core.raster import get_rasterizer
+    from ..core.se3 import geodesic_angle
 
+    s = pose_settings or PoseSettings()
     mesh = load_mesh(model_path)
+    test = FlipTest(get_rasterizer(s.rasterizer))
     est, gt = [], []
+    votes = {"estimate": 0, "annotation": 0, "undecided": 0}
     for i, name in enumerate(seq.names):
         pose_file = run_dir / "poses" / f"{name}.txt"
         frame = seq.frame(i)
         if not pose_file.is_file() or frame.pose is None or frame.mask is None:
             continue
-        fit = depth_fit_mm(mesh, frame, np.stack([np.loadtxt(pose_file), frame.pose]))
+        T = np.loadtxt(pose_file)
+        fit = depth_fit_mm(mesh, frame, np.stack([T, frame.pose]))
         est.append(fit[0])
         gt.append(fit[1])
+        apart = (np.degrees(geodesic_angle(T[None, :3, :3], frame.pose[None, :3, :3]))[0] > 1.0
+                 or np.linalg.norm(T[:3, 3] - frame.pose[:3, 3]) > 0.002)
+        if apart:
+            cast = test.compare(mesh, frame, T, frame.pose[None])[0].votes(s.flip_min_pixels, s.flip_margin)
+            # outright only, both ways: a split or an abstention is undecided
+            side = ("estimate" if 1 in cast and -1 not in cast else
+                    "annotation" if -1 in cast and 1 not in cast else "undecided")
+            votes[side] += 1
     med = (lambda xs: float(np.nanmedian(xs)) if xs and np.isfinite(xs).any() else None)
-    return {"depth_fit_mm": med(est), "gt_depth_fit_mm": med(gt)}
+    return {"depth_fit_mm": med(est), "gt_depth_fit_mm": med(gt), "colour_votes": votes}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -193,6 +217,10 @@ def run(args: argparse.Namespace) -> int:
                 else:
                     fit = (f"  depth fit {r['depth_fit_mm']:.2f} mm (annotation {r['gt_depth_fit_mm']:.2f} mm)"
                            if r.get("depth_fit_mm") is not None and r.get("gt_depth_fit_mm") is not None else "")
+                    if r.get("colour_votes"):
+                        cv = r["colour_votes"]
+                        fit += (f", colours side with the estimate / annotation / neither on {cv['estimate']} / "
+                                f"{cv['annotation']} / {cv['undecided']} frames")
                     print(f"{key:<46} {r['add_auc']:>6.2f} {r['adds_auc']:>6.2f} {r['register_s']:>6.2f} "
                           f"{(r['track_ms'] or float('nan')):>7.1f} {r['n_ambiguous']:>4}  {r['refs']}{fit}", flush=True)
                 if args.json:

@@ -12,7 +12,7 @@ from test_pose_scenes import BOX, H, TILTED, W, box_mesh, make_frame, pose_at
 
 from uapose.core.mesh import ObjectMesh
 from uapose.core.pose import PoseEstimator, PoseSettings
-from uapose.core.pose.flips import FlipTest, principal_flips
+from uapose.core.pose.flips import FlipTest, FlipVerdict, principal_flips
 from uapose.core.raster import get_rasterizer
 from uapose.core.se3 import geodesic_angle
 from uapose.core.sequence import Frame
@@ -153,3 +153,20 @@ def test_only_the_anchor_texture_can_overrule_a_tracked_pose(box_scene):
     unseen_side = ObjectMesh(mesh.vertices, mesh.faces, mesh.colors, _facing(mesh, T).astype(np.float32))
     blind = PoseEstimator(learnt, settings, anchor=unseen_side).track(frame, T)
     assert not blind.flipped and angle_to_truth(blind) < 5 and blind.ambiguous
+
+
+@pytest.mark.parametrize("errs, affine, votes, a, b", [
+    ((10.0, 20.0), (30.0, 40.0), (1, 1), True, False),     # both votes for A
+    ((20.0, 10.0), (40.0, 30.0), (-1, -1), False, True),   # both for B
+    ((20.0, 10.0), (40.0, 41.0), (-1, 0), False, True),    # one for B, the other within the margin
+    ((10.0, 20.0), (40.0, 30.0), (1, -1), True, False),    # split: the pose stays (a flip must win outright)
+])
+def test_flip_verdict_votes_and_what_they_decide(errs, affine, votes, a, b):
+    v = FlipVerdict(100, *errs, 100, *affine)
+    assert v.votes(30, 3.0) == votes
+    assert v.prefers_a(30, 3.0) is a and v.prefers_b(30, 3.0) is b
+
+
+def test_flip_verdict_abstains_on_too_few_pixels():
+    v = FlipVerdict(10, 5.0, 50.0, 10, 5.0, 50.0)
+    assert v.votes(30, 3.0) == (0, 0) and not v.prefers_a(30, 3.0) and not v.prefers_b(30, 3.0)

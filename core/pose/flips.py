@@ -103,15 +103,18 @@ class FlipVerdict:
             return 0
         return 1 if self.aff_a < self.aff_b - margin else -1 if self.aff_b < self.aff_a - margin else 0
 
+    def votes(self, min_pixels: int, margin: float) -> tuple[int, int]:
+        """(chroma, fitted colour) votes: +1 for A, -1 for B, 0 undecided (too few pixels or within ``margin``)."""
+        return self._chroma(min_pixels, margin), self._affine(min_pixels, margin)
+
     def prefers_b(self, min_pixels: int, margin: float) -> bool:
         """One vote for B and none for A."""
-        votes = (self._chroma(min_pixels, margin), self._affine(min_pixels, margin))
+        votes = self.votes(min_pixels, margin)
         return -1 in votes and 1 not in votes
 
     def prefers_a(self, min_pixels: int, margin: float) -> bool:
         """At least one vote for A (a split vote keeps the pose: a flip must win outright)."""
-        votes = (self._chroma(min_pixels, margin), self._affine(min_pixels, margin))
-        return 1 in votes
+        return 1 in self.votes(min_pixels, margin)
 
 
 @dataclass
