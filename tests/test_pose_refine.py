@@ -154,3 +154,30 @@ def test_settings_validate_their_fields():
         PoseSettings(w_unseen=1.5)
     helps = [f.metadata.get("help") for f in dataclasses.fields(PoseSettings)]
     assert all(helps), "every PoseSettings field needs a help text (it drives the CLI)"
+
+
+def _edge_scene():
+    """A 60 x 60 depth map: object (0.5 m) in columns 20-39, a hand in front (0.45 m) right of it from column 44
+    with a 4-pixel dropout strip between (40-43), background (0.9 m) left of it after a 6-pixel dropout (14-19)."""
+    d = np.zeros((60, 60), np.float32)
+    d[:, 20:40] = 0.5
+    d[:, 44:] = 0.45
+    d[:, :14] = 0.9
+    return d
+
+
+def test_a_contour_point_is_pulled_only_to_the_objects_own_edge():
+    """The silhouette term's test (``kernels._object_edge``) against the scene's known layout: beyond the
+    mask's left boundary the first reading is the far background (the object's edge), beyond the right one the
+    hand in front (an occluder's edge); dropout strips between are skipped, no reading at all counts as an edge."""
+    from uapose.core.pose.kernels import _object_edge
+
+    d = _edge_scene()
+    # A model contour point 2 px inside the mask, 0.5 m deep; the signed distance grows outward (gradient / scale).
+    left = _object_edge(22.0, 30.0, -2.0, -1.0 / 2.0, 0.0, 2.0, 0.5, d)    # outward = -u: dropout, then 0.9 m
+    right = _object_edge(37.0, 30.0, -2.0, 1.0 / 2.0, 0.0, 2.0, 0.5, d)    # outward = +u: dropout, then 0.45 m
+    assert left and not right
+    none = d.copy()
+    none[:, :20] = 0.0  # no reading within reach beyond the left edge
+    assert _object_edge(22.0, 30.0, -2.0, -0.5, 0.0, 2.0, 0.5, none)
+    assert _object_edge(22.0, 30.0, -2.0, 0.0, 0.0, 2.0, 0.5, d)  # no gradient: counts as the object's edge

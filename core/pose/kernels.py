@@ -20,6 +20,11 @@ _OCCLUDER_TOL = 0.01
 """Depth margin (m) of the free-space test of the silhouette term: outside the mask, only a reading
 more than this behind a model point proves the point should not be there."""
 
+_EDGE_PX = 2.0
+_EDGE_MAX_PX = 12.0
+"""Where outside the observed mask boundary (frame pixels) the silhouette term looks for the first reading that
+tells the object's own edge from an occluder's (``_object_edge``): sensors lose depth along every depth jump."""
+
 
 @nb.njit(cache=True)
 def _bilinear(img, u, v):
@@ -159,6 +164,38 @@ def _add_where_weak(H, g, Hp, gp, w, radius, weak):
         g[a] += w * t2[a]
         for b in range(6):
             H[a, b] += w * T1[a, b]
+
+
+@nb.njit(cache=True)
+def _object_edge(u, v, s, gx, gy, sil_scale, z, obs_depth):
+    """Is the observed mask boundary nearest to frame pixel (u, v) the object's own edge, not an occluder's?
+
+    ``s`` is the mask's signed distance there (pixels, positive outside), (gx, gy) its gradient / ``sil_scale``,
+    ``z`` the model point's depth. Beyond that boundary the first pixel with a reading (from ``_EDGE_PX`` to
+    ``_EDGE_MAX_PX`` outside it) decides: it lies behind the model point at the object's own edge, in front of
+    it at an occluder's (a hand over the object), whose edge says nothing about where the object ends. With no
+    usable gradient, no reading in that range or the frame's border reached, the boundary counts as the object's.
+    """
+    Himg, Wimg = obs_depth.shape
+    g0 = gx * sil_scale
+    g1 = gy * sil_scale
+    gn = math.sqrt(g0 * g0 + g1 * g1)
+    if gn < 1e-6:
+        return True
+    # March outward from the boundary to the first pixel with a reading: sensors lose depth along every depth
+    # jump, an object's own edge as much as an occluder's, so the first reading decides, not a fixed pixel.
+    k = _EDGE_PX
+    while k <= _EDGE_MAX_PX:
+        step = k - s  # along the unit gradient, from (u, v) past the boundary
+        uo = u + step * g0 / gn
+        vo = v + step * g1 / gn
+        if uo < 0.0 or vo < 0.0 or uo > Wimg - 1 or vo > Himg - 1:
+            return True
+        d = obs_depth[int(vo + 0.5), int(uo + 0.5)]
+        if d > 0.0:
+            return d > z + _OCCLUDER_TOL
+        k += 1.0
+    return True
 
 
 @nb.njit(cache=True)
@@ -424,7 +461,10 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
                 _row(J, gx * a00, gy * a11, gx * a02 + gy * a12, q0, q1, q2)
                 # Only seen surface has a trustworthy outline: the unseen side of a partial model is
                 # grown from a sphere prior, so its contour says little about where the object ends.
-                _accumulate(Hs, gs, J, rs, W[i] * _huber(rs, 1.0))
+                ws = W[i]
+                if C[i] and ws > 0.0 and not _object_edge(u, v, s, gx, gy, sil_scale, x2, obs_depth):
+                    ws = 0.0
+                _accumulate(Hs, gs, J, rs, ws * _huber(rs, 1.0))
         Ht = np.empty((6, 6))
         gt = np.empty(6)
         for a in range(6):

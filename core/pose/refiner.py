@@ -24,7 +24,8 @@ projection (projective association), on three terms:
   restores that for depth and colour;
 - silhouette: the observed mask's signed distance at rendered contour points (and at rendered
   points outside the mask), so that poses with little depth overlap still move the right way;
-  outside the mask only where the frame sees past the model point (an occluder must not drag it).
+  outside the mask only where the frame sees past the model point, and contour points only towards
+  the object's own edge, not an occluder's (an occluder must not drag it).
 
 Each step is clipped (``max_rot_step``, ``max_trans_step``), non-finite updates are dropped and
 rotations stay orthonormal. Any learned refiner can replace this one by implementing
