@@ -63,12 +63,10 @@ def drift(T: np.ndarray, G: np.ndarray, axis: np.ndarray) -> tuple[float, float,
 
     The error rotation is taken in the object frame (G^-1 T), so ``axis`` is an object-frame direction.
     """
-    dR = G[:3, :3].T @ T[:3, :3]
-    angle = float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0))))
-    w = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
-    n = float(np.linalg.norm(w))
-    about = angle * float(w @ axis) / n if n > 1e-12 else 0.0
-    return about, angle, float(np.linalg.norm(T[:3, 3] - G[:3, 3]) * 1000.0)
+    from ..core.se3 import so3_log
+
+    w = np.degrees(so3_log(G[:3, :3].T @ T[:3, :3]))
+    return float(w @ axis), float(np.linalg.norm(w)), float(np.linalg.norm(T[:3, 3] - G[:3, 3]) * 1000.0)
 
 
 def turned(pose: np.ndarray, axis: np.ndarray, center: np.ndarray, degrees: float) -> np.ndarray:

@@ -14,7 +14,7 @@ Per case: ``add_auc``, ``adds_auc`` (0-10 cm, SPEC section 7), ``register_s`` (f
 ``track_ms`` (median tracked frame, rebuild frames excluded), ``n_ambiguous`` (frames flagged
 ambiguous), ``refs``; model-based cases also ``depth_fit_mm`` / ``gt_depth_fit_mm``: the median
 |rendered - observed| depth of the scan at the estimate and at the annotated pose, and ``colour_votes``: on how many
-frames the frame's colours side with the estimate or the annotation (:func:`depth_fit`) (real annotations
+frames the frame's colours side with the estimate or the annotation (:func:`annotation_check`) (real annotations
 are not exact: where the estimate fits the sensor better than the annotation, ADD measures the latter). Printed as each case ends and written to ``--json`` after every case; RUN
 folders go under ``--out`` (default a temporary folder).
 """
@@ -114,11 +114,11 @@ def _case(seq, run_dir: Path, online, pose_settings, model_settings) -> dict:
         "n_frames": r["n_frames"],
     }
     if online.start == "model":
-        out.update(depth_fit(seq, run_dir, online.model_path, pose_settings))
+        out.update(annotation_check(seq, run_dir, online.model_path, pose_settings))
     return out
 
 
-def depth_fit(seq, run_dir: Path, model_path: str, pose_settings=None) -> dict:
+def annotation_check(seq, run_dir: Path, model_path: str, pose_settings=None) -> dict:
     """Does the frame side with the estimate or with the annotation? Per frame, both poses of the scan:
 
     - ``depth_fit_mm`` / ``gt_depth_fit_mm``: median over frames of each pose's depth fit
