@@ -55,6 +55,10 @@ def parse_config(spec: str) -> tuple[str, dict]:
             raise SystemExit(f"--config {spec!r}: PoseSettings has no field {key!r}")
         kind = type(getattr(defaults, key))
         out[key] = (value.strip().lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+    try:
+        PoseSettings(**out)
+    except ValueError as e:
+        raise SystemExit(f"--config {spec!r}: {e}")
     return name, out
 
 
@@ -115,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     table: dict = {}
     print(f"bench-drift: {args.seq}, model {args.model}, {args.repeats} tracking refinements from the true pose; "
           f"per frame: degrees about the long axis / whole rotation / mm", flush=True)
-    labels = [f"{f}" if o == 0 else f"{f}{o:+g}" for f in frames for o in offsets]
+    labels = [_label(f, o) for f in frames for o in offsets]
     print(f"{'config':14s} " + " ".join(f"{'frame ' + k:>22s}" for k in labels))
     for name, overrides in configs.items():
         settings = PoseSettings(**overrides)
@@ -127,14 +131,19 @@ def run(args: argparse.Namespace) -> int:
                 for _ in range(args.repeats):
                     T = refiner.refine(mesh, frame, T[None], settings.iters_track)[0]
                 about, angle, mm = drift(T, frame.pose, axis)
-                key = str(f) if offset == 0 else f"{f}{offset:+g}"
-                row[key] = {"start_offset_deg": offset, "about_axis_deg": about, "rotation_deg": angle,
+                row[_label(f, offset)] = {"start_offset_deg": offset, "about_axis_deg": about, "rotation_deg": angle,
                             "translation_mm": mm}
         table[name] = {"settings": overrides, "frames": row}
         print(f"{name:14s} " + " ".join(f"{r['about_axis_deg']:+7.1f} {r['rotation_deg']:5.1f} {r['translation_mm']:6.1f}"
                                          for r in row.values()), flush=True)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"seq": str(args.seq), "model": str(args.model), "repeats": args.repeats, "start_offset": args.start_offset,
-                                         "axis": axis.tolist(), "configs": table}, indent=1))
+        if args.json:  # after every configuration, so a stopped run keeps what it measured
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"seq": str(args.seq), "model": str(args.model), "repeats": args.repeats,
+                                             "start_offset": args.start_offset, "axis": axis.tolist(),
+                                             "configs": table}, indent=1))
     return 0
+
+
+def _label(frame: int, offset: float) -> str:
+    """Column / JSON key of one start: the frame index, with the start offset when there is one."""
+    return str(frame) if offset == 0 else f"{frame}{offset:+g}"

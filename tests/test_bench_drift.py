@@ -54,3 +54,5 @@ def test_parse_config_casts_fields_and_names_bad_ones():
         parse_config("x:w_fotos=1")
     with pytest.raises(SystemExit, match="expected NAME:key=value"):
         parse_config("nothing")
+    with pytest.raises(SystemExit, match="w_unseen"):
+        parse_config("x:w_unseen=2")
