@@ -59,7 +59,7 @@ from (``given``, ``tracker``, ``prior``; ``+collapsed`` when the source's estima
 FULL_MASK_FRACTION = 0.95
 """A mask covering at least this fraction of the image is a failed segmentation, not an object."""
 
-ESTIMATOR_STATE = ("_history", "_low_run", "_next_try", "_since_flip_check", "_ambiguous")
+ESTIMATOR_STATE = ("_history", "_low_run", "_next_try", "_since_flip_check", "_ambiguous", "_since_kp")
 """Attributes of ``core.pose.PoseEstimator`` that carry over between frames (saved for ``--resume``)."""
 
 READ_ERRORS = (SequenceError, OSError, ValueError)
@@ -581,6 +581,7 @@ class OnlineRunner:
                                           "the test frames' depth is in another unit than refs/depth; convert one of them")
             self.model.save_ply(self.run_dir / "model" / "initial.ply")
             self.estimator = self._estimator_factory(self.model, self.pose_settings)
+            self._give_keypoint_views()
             self._csv = FramesCsvWriter(self.run_dir / "frames.csv", CSV_COLUMNS)
         self._prepared = True
         self.status = "running"
@@ -588,6 +589,17 @@ class OnlineRunner:
         self._write_summary()
         if self._resume_state is None:
             self._write_state()
+
+    def _give_keypoint_views(self) -> None:
+        """The start's posed views (references, or frame 0 of a first-frame start) and, with ``pool_keypoints``, the
+        memory pool's frames to the estimator's keypoint evidence (``core/pose/keypoints.py``). The start's poses
+        are given; the pool's are estimates that passed the confidence filter, which carry the object frame
+        round to sides the start never saw."""
+        views = self.fixed_views or ([self._first_view] if self._first_view is not None else [])
+        if self.settings.uses_pool and self.settings.pool_keypoints:
+            views = views + [e.frame for e in self.pool.entries if e.frame is not self._first_view]
+        if views and hasattr(self.estimator, "set_keypoint_views"):
+            self.estimator.set_keypoint_views(views)
 
     # ------------------------------------------------------------------ resume
 
@@ -653,6 +665,7 @@ class OnlineRunner:
         counts = state.get("pool_counts", {})
         self.pool.n_offered, self.pool.n_added = int(counts.get("n_offered", 0)), int(counts.get("n_added", 0))
         self.pool.n_replaced = int(counts.get("n_replaced", 0))
+        self._give_keypoint_views()
         self._added_at_build = int(state.get("added_at_build", 0))
         self._prev_pose = None if state.get("prev_pose") is None else np.asarray(state["prev_pose"], dtype=np.float64)
         gen = state.get("generated")
@@ -748,6 +761,8 @@ class OnlineRunner:
             if frame_ok:
                 est = Frame(frame.rgb, frame.depth, frame.K, frame.mask, pose.copy(), frame.name)
                 joined, reason = self.pool.offer(i, est, iou, trusted=i == 0 and s.start == "first_frame")
+                if joined:
+                    self._give_keypoint_views()
             else:
                 reason = status
             if i == 0 and s.start == "first_frame" and joined:

@@ -59,6 +59,8 @@ class OnlineSettings:
         "help": "T_geo (degrees): a frame joins the pool only if its rotation differs from the last added frame's by more"})
     t_conf: float = field(default=0.5, metadata={"help": "T_conf: a frame joins the pool only if its seen IoU exceeds this"})
     pool_max: int = field(default=30, metadata={"help": "largest memory pool (paper: 30)"})
+    pool_keypoints: bool = field(default=True, metadata={
+        "help": "the pose engine also matches keypoints against the pool's frames (their estimated poses), not only against the start's posed views: the confident frames carry the object frame round to sides the start never saw"})
     pool_full: Literal["replace", "keep"] = field(default="replace", metadata={
         "help": "a full pool: a new confident, novel frame replaces the entry whose viewpoint is closest to another entry (replace; completion goes on over long sequences), or the pool keeps its frames (keep)"})
 

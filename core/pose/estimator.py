@@ -25,6 +25,7 @@ from ..raster import get_rasterizer
 from .hypotheses import first_frame_hypotheses
 from .observation import FRAME_OK, check_frame, prepare_observation
 from .flips import FlipTest, principal_flips
+from .keypoints import KeypointViews
 from ..camera import crop_intrinsics_batch
 from .model_arrays import check_poses, model_arrays
 from .refiner import Refiner, RenderCompareRefiner
@@ -66,6 +67,8 @@ class PoseResult:
     frames inherit the last flip check's verdict."""
     flipped: bool = False
     """True when the flip test replaced the pose by one of its flips."""
+    anchored: bool = False
+    """True when keypoint matches to the posed start views replaced the pose (``core/pose/keypoints.py``)."""
 
     @property
     def ok(self) -> bool:
@@ -119,6 +122,8 @@ class PoseEstimator:
         self._ambiguous = False
         self._low_run = 0
         self._next_try = self.settings.relocalize_after
+        self._keypoints: KeypointViews | None = None
+        self._since_kp = 0
         self.set_model(model)
         self.set_anchor(anchor if anchor is not None else model)
 
@@ -142,7 +147,64 @@ class PoseEstimator:
         self._anchor = model
         self._partial = bool(np.any(model.uncertainty >= 0.5))
 
+    def set_keypoint_views(self, views) -> None:
+        """Posed RGB-D views whose SIFT matches give pose evidence independent of the tracked pose.
+
+        ``views``: frames (rgb, depth, K, mask, pose) in the models' object frame, e.g. the references
+        of a "refs" start or frame 0 of a "first_frame" start; empty for none. Off with
+        ``PoseSettings.keypoints = False``. Called again (the online loop's memory pool changed), it
+        computes the features of new views only.
+        """
+        s = self.settings
+        views = list(views)
+        if not (views and s.keypoints):
+            self._keypoints = None
+        elif self._keypoints is None:
+            self._keypoints = KeypointViews(views, inlier_dist=s.kp_inlier_dist, min_side=s.kp_side, max_side=s.kp_side)
+        else:
+            self._keypoints.update(views)  # features of views it already has are kept
+
     # ------------------------------------------------------------------ helpers
+
+    def _keypoint_fit(self, obs, near: np.ndarray | None = None):
+        """(matches, fit) of the frame against the keypoint views (those seen from nearest ``near``'s viewpoint);
+        fit None without enough inliers."""
+        m = self._keypoints.match(obs, near)
+        return m, m.fit(min_inliers=self.settings.kp_min_inliers)
+
+    def _remember(self, pose: np.ndarray, low_confidence: bool) -> None:
+        """The frame just matched becomes the keypoints' previous-frame view at ``pose``, unless that pose is in doubt."""
+        if not self.settings.kp_previous:
+            return
+        if low_confidence:
+            self._keypoints.forget_previous()
+        else:
+            self._keypoints.remember(pose)
+
+    def _check_keypoints(self, obs, pose: np.ndarray, d: ScoreDetails, i: int, refiner: Refiner, iters: int,
+                         matched) -> tuple[np.ndarray, ScoreDetails, int, bool]:
+        """Replace ``pose`` (row ``i`` of ``d``) by the keypoint pose, refined, when that explains ``kp_gain`` times
+        the matches ``pose`` does and fits the depth about as well. Returns (pose, details, row, replaced)."""
+        s = self.settings
+        m, fit = matched
+        if fit is None:
+            return pose, d, i, False
+        need = max(s.kp_min_inliers, s.kp_gain * max(int(m.support(pose)[0]), 1))
+        if fit.n_inliers < need:
+            return pose, d, i, False
+        Q = self._refine(refiner, obs, fit.pose[None], iters, m.subset(fit.pose))
+        if m.support(Q)[0] < need:
+            return pose, d, i, False
+        geo = self._flip_test.geometry(self.model, obs, np.concatenate([pose[None], Q]))
+        if geo[1] < geo[0] - s.flip_geo_tol:
+            return pose, d, i, False
+        return Q[0].copy(), self._details(obs, Q), 0, True
+
+    def _refine(self, refiner: Refiner, obs, poses: np.ndarray, iters: int, matches=None) -> np.ndarray:
+        """``refiner.refine``, with the keypoint term when there are matches and the refiner takes them."""
+        if matches is not None and len(matches) and isinstance(refiner, RenderCompareRefiner):
+            return refiner.refine(self.model, obs, poses, iters, matches=matches)
+        return refiner.refine(self.model, obs, poses, iters)
 
     def _check_flips(self, obs, pose: np.ndarray, d: ScoreDetails, i: int, refiner: Refiner, iters: int,
                      low_confidence: bool) -> tuple[np.ndarray, ScoreDetails, int, bool, bool]:
@@ -257,6 +319,11 @@ class PoseEstimator:
         if hyps is None:
             return PoseResult(None, status="no_depth", low_confidence=True,
                               timings={"total": time.perf_counter() - t0})
+        matched = None
+        if self._keypoints is not None:
+            matched = self._keypoint_fit(obs)
+            if matched[1] is not None:  # the keypoint pose competes as one more hypothesis
+                hyps = np.concatenate([matched[1].pose[None], hyps])
         t1 = time.perf_counter()
         n_hyp = len(hyps)
         if s.prune_keep > 0 and s.prune_keep < n_hyp and s.prune_after < s.iters_register:
@@ -277,7 +344,15 @@ class PoseEstimator:
         if s.flip_test:
             pose, d, i, ambiguous, flipped = self._check_flips(obs, pose, d, i, self.refiner, s.iters_register,
                                                                sel.low_confidence)
+        anchored = False
+        if matched is not None:
+            pose, d, i, anchored = self._check_keypoints(obs, pose, d, i, self.refiner, s.iters_register, matched)
+            if anchored:
+                sel = select_pose(d.score[i:i + 1], d.seen_iou[i:i + 1], d.uncertainty_rate[i:i + 1], s.t_u, s.t_s)
+                ambiguous = False  # the matches decided what appearance alone could not
+            self._remember(pose, sel.low_confidence)
         self._since_flip_check = 0
+        self._since_kp = 0
         self._ambiguous = ambiguous
         t5 = time.perf_counter()
         return PoseResult(
@@ -285,7 +360,8 @@ class PoseEstimator:
             uncertainty_rate=float(d.uncertainty_rate[i]), low_confidence=sel.low_confidence, status=FRAME_OK,
             timings={"hypotheses": t1 - t0, "refine": t2 - t1, "score": t3 - t2, "select": t4 - t3,
                      "flips": t5 - t4, "total": t5 - t0},
-            n_hypotheses=n_hyp, n_kept=int(sel.kept.sum()), ambiguous=ambiguous, flipped=flipped)
+            n_hypotheses=n_hyp, n_kept=int(sel.kept.sum()), ambiguous=ambiguous, flipped=flipped,
+            anchored=anchored)
 
     def track(self, frame, prev_pose: np.ndarray) -> PoseResult:
         """Pose of ``frame`` refined from the previous frame's pose (the only hypothesis).
@@ -305,8 +381,15 @@ class PoseEstimator:
                               timings={"total": time.perf_counter() - t0})
         obs = prepare_observation(frame, s.photo_blur)
         start = self._predict(prev[0])
+        self._since_kp += 1
+        matched, kp = None, None
+        if self._keypoints is not None and s.kp_every > 0 and self._since_kp >= s.kp_every:
+            matched = self._keypoint_fit(obs, start)
+            self._since_kp = 0
+            if matched[1] is not None:  # the consensus of the matches joins the refinement
+                kp = matched[0].subset(matched[1].pose)
         t1 = time.perf_counter()
-        P = self.track_refiner.refine(self.model, obs, start[None], s.iters_track)
+        P = self._refine(self.track_refiner, obs, start[None], s.iters_track, kp)
         t2 = time.perf_counter()
         d = self._details(obs, P)
         t3 = time.perf_counter()
@@ -324,15 +407,26 @@ class PoseEstimator:
             self._ambiguous = ambiguous
             if flipped:
                 sel = select_pose(d.score[i:i + 1], d.seen_iou[i:i + 1], d.uncertainty_rate[i:i + 1], s.t_u, s.t_s)
+        anchored = False
+        if self._keypoints is not None and matched is None and not d.seen_iou[i] >= s.t_s:
+            matched = self._keypoint_fit(obs, pose)  # in doubt: the keypoints may know better
+            self._since_kp = 0
+        if matched is not None:
+            pose, d, i, anchored = self._check_keypoints(obs, pose, d, i, self.track_refiner, s.iters_track,
+                                                         matched)
+            if anchored:
+                sel = select_pose(d.score[i:i + 1], d.seen_iou[i:i + 1], d.uncertainty_rate[i:i + 1], s.t_u, s.t_s)
+                self._ambiguous = ambiguous = False
+            self._remember(pose, sel.low_confidence)
         t5 = time.perf_counter()
         # Remember the motion only when the result is trusted (it feeds the next prediction).
-        self._history = [prev[0].copy(), pose.copy()] if not (sel.low_confidence or flipped) else []
+        self._history = [prev[0].copy(), pose.copy()] if not (sel.low_confidence or flipped or anchored) else []
         result = PoseResult(
             pose=pose, score=float(d.score[i]), seen_iou=float(d.seen_iou[i]),
             uncertainty_rate=float(d.uncertainty_rate[i]), low_confidence=sel.low_confidence, status=FRAME_OK,
             timings={"prepare": t1 - t0, "refine": t2 - t1, "score": t3 - t2, "select": t4 - t3,
                      "flips": t5 - t4, "total": t5 - t0},
-            n_hypotheses=1, n_kept=int(sel.kept.sum()), ambiguous=ambiguous, flipped=flipped)
+            n_hypotheses=1, n_kept=int(sel.kept.sum()), ambiguous=ambiguous, flipped=flipped, anchored=anchored)
         return self._maybe_relocalize(frame, result)
 
     def _maybe_relocalize(self, frame, tracked: PoseResult) -> PoseResult:

@@ -321,11 +321,15 @@ def _gather(depth_r, face_r, Kc, R, t, vertices, faces, face_normals, vphoto, vs
 
 @nb.njit(cache=True)
 def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad, rx0, ry0, steps,
-              params, half_px):
+              params, half_px, kp_obj, kp_cam):
     """``steps`` robust Gauss-Newton / LM updates of pose ``T`` (4, 4) in place; returns the last inlier count.
 
     The intensity and mask-distance maps cover a region of the frame whose pixel (0, 0) is frame
     pixel (rx0, ry0); a point projecting outside it gets neither term.
+
+    ``kp_obj``, ``kp_cam``: (M, 3) keypoint correspondences (object point, observed camera point), M may
+    be 0: a point-to-point term (Huber at ``kp_scale``, dropped beyond ``kp_reject``) that holds the
+    pose where depth and outline cannot (a can's turn about its axis).
 
     ``half_px``: half a render pixel in frame pixels. A rendered contour pixel's centre lies that far
     inside the rendered silhouette, so its target signed distance is ``-half_px``, not 0 (without
@@ -336,6 +340,8 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
     damping, max_rot, max_trans = params[7], params[8], params[9]
     photo_gate, floor, radius, photo_weak = params[10], params[11], params[12], params[13]
     w_unseen = params[14]
+    w_kp, kp_scale, kp_reject = params[15], params[16], params[17]
+    n_kp = kp_obj.shape[0] if w_kp > 0.0 else 0
     Himg, Wimg = obs_depth.shape
     Hr, Wr = sdf.shape
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -473,6 +479,23 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
                 Ht[a, b] = w_depth * Hd[a, b] + w_sil * Hs[a, b]
         if use_photo:
             _add_where_weak(Ht, gt, Hp, gp, w_photo, radius, photo_weak)
+        # Keypoints after the photometric term: which directions are weak is the geometry's to say.
+        for i in range(n_kp):
+            x0 = R[0, 0] * kp_obj[i, 0] + R[0, 1] * kp_obj[i, 1] + R[0, 2] * kp_obj[i, 2] + t[0]
+            x1 = R[1, 0] * kp_obj[i, 0] + R[1, 1] * kp_obj[i, 1] + R[1, 2] * kp_obj[i, 2] + t[1]
+            x2 = R[2, 0] * kp_obj[i, 0] + R[2, 1] * kp_obj[i, 1] + R[2, 2] * kp_obj[i, 2] + t[2]
+            e0, e1, e2 = x0 - kp_cam[i, 0], x1 - kp_cam[i, 1], x2 - kp_cam[i, 2]
+            if e0 * e0 + e1 * e1 + e2 * e2 > kp_reject * kp_reject:
+                continue
+            q0, q1, q2 = x0 - pc0, x1 - pc1, x2 - pc2
+            wk = w_kp * _huber(math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) / kp_scale, 1.0)
+            ik = 1.0 / kp_scale
+            _row(J, ik, 0.0, 0.0, q0, q1, q2)
+            _accumulate(Ht, gt, J, e0 * ik, wk)
+            _row(J, 0.0, ik, 0.0, q0, q1, q2)
+            _accumulate(Ht, gt, J, e1 * ik, wk)
+            _row(J, 0.0, 0.0, ik, q0, q1, q2)
+            _accumulate(Ht, gt, J, e2 * ik, wk)
         dx = _solve6(Ht, gt, damping, floor, radius)
         ok = True
         for a in range(6):
@@ -503,7 +526,8 @@ def _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgra
 
 @nb.njit(cache=True)
 def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
-                obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
+                obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, kp_obj, kp_cam, out,
+                inliers):
     h, w = depth_r.shape[1], depth_r.shape[2]
     cap = max_points + 4 * (h + w)
     P = np.empty((cap, 3))
@@ -518,7 +542,7 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
         return  # nothing rendered (pose off-screen or behind the camera): leave it as it is
     half_px = 0.5 * K[0, 0] / Kc[n, 0, 0]
     inliers[n] = _gn_steps(T, P, Nrm, G, C, W, m, center, K, obs_depth, obs_mask, photo, pgrad, sdf, sgrad,
-                           roi[0], roi[1], steps, params, half_px)
+                           roi[0], roi[1], steps, params, half_px, kp_obj, kp_cam)
     ok = True
     for a in range(4):
         for b in range(4):
@@ -530,10 +554,12 @@ def _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals,
 
 @nb.njit(parallel=True, cache=True)
 def _refine_parallel(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
-                     obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers):
+                     obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, kp_obj, kp_cam,
+                     out, inliers):
     for n in nb.prange(poses.shape[0]):
         _refine_one(n, poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
-                    obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, out, inliers)
+                    obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, kp_obj, kp_cam,
+                    out, inliers)
 
 
 PARALLEL_MIN = 8
@@ -558,7 +584,8 @@ def _run(kernel, n, *args):
 
 
 def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto, vseen, center,
-                 obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params):
+                 obs_depth, obs_mask, photo, pgrad, sdf, sgrad, roi, max_points, steps, params, kp_obj=None,
+                 kp_cam=None):
     """Gather rendered points per hypothesis and run ``steps`` Gauss-Newton updates on each.
 
     Args:
@@ -577,17 +604,21 @@ def refine_batch(poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, v
         params: (15,) float64 depth_scale, depth_reject, w_depth, sil_scale, w_sil, photo_scale,
             w_photo, damping, max_rot (rad), max_trans (m), photo_gate (in depth scales),
             damping floor (fraction of the mean curvature), object radius (m), photo_weak (see
-            ``_add_where_weak``), w_unseen.
+            ``_add_where_weak``), w_unseen, w_kp, kp_scale (m), kp_reject (m).
+        kp_obj, kp_cam: (M, 3) keypoint correspondences (object point, observed camera point) or None.
 
     Returns:
         ((N, 4, 4) refined poses, (N,) int64 depth inliers of the last step).
     """
     out = poses.copy()
     inliers = np.zeros(len(poses), np.int64)
+    none = np.zeros((0, 3))
+    kp_obj = none if kp_obj is None else np.ascontiguousarray(kp_obj, np.float64)
+    kp_cam = none if kp_cam is None else np.ascontiguousarray(kp_cam, np.float64)
     _run(_refine_parallel, len(poses), poses, depth_r, face_r, Kc, K, vertices, faces, face_normals, vphoto,
          np.ascontiguousarray(vseen, np.float64), center,
          obs_depth, obs_mask, photo, pgrad, sdf, sgrad, np.asarray(roi, np.float64), int(max_points), int(steps),
-         params, out, inliers)
+         params, kp_obj, kp_cam, out, inliers)
     return out, inliers
 
 

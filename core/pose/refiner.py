@@ -22,6 +22,8 @@ projection (projective association), on three terms:
   fitting them to the frame pulled a tracked partial model off as soon as its unseen side came
   into view. Not in the paper, whose learned refiner sees the whole model alike; ``w_unseen = 1``
   restores that for depth and colour;
+- keypoints (when the caller has them): 3D point-to-point distances of SIFT matches to posed views
+  (``core/pose/keypoints.py``), Huber at ``kp_scale``; they hold what depth and outline cannot;
 - silhouette: the observed mask's signed distance at rendered contour points (and at rendered
   points outside the mask), so that poses with little depth overlap still move the right way;
   outside the mask only where the frame sees past the model point, and contour points only towards
@@ -97,10 +99,15 @@ class RenderCompareRefiner:
         s = self.settings
         return np.array([s.depth_scale, s.depth_reject, s.w_depth, s.sil_scale, s.w_sil, s.photo_scale,
                          s.w_photo, s.lm_damping, math.radians(s.max_rot_step), s.max_trans_step, s.photo_gate,
-                         s.lm_floor, max(radius, 1e-3), s.photo_weak, s.w_unseen])
+                         s.lm_floor, max(radius, 1e-3), s.photo_weak, s.w_unseen, s.w_kp, s.kp_scale,
+                         3.0 * s.kp_inlier_dist])
 
-    def refine(self, model: ObjectMesh, frame, poses: np.ndarray, iterations: int) -> np.ndarray:
-        """(N, 4, 4) refined poses (see :class:`Refiner`)."""
+    def refine(self, model: ObjectMesh, frame, poses: np.ndarray, iterations: int, matches=None) -> np.ndarray:
+        """(N, 4, 4) refined poses (see :class:`Refiner`).
+
+        ``matches``: optional ``core.pose.keypoints.KeypointMatches`` (3D-3D keypoint correspondences) that join
+        as a point-to-point term (``w_kp``) in every iteration.
+        """
         P = check_poses(poses)
         if iterations < 0:
             raise ValueError(f"iterations: must be >= 0, got {iterations}")
@@ -130,7 +137,8 @@ class RenderCompareRefiner:
             P, inliers = refine_batch(
                 P, r.depth, r.face_ids, Kc, obs.K, m.vertices, m.faces, m.face_normals, m.photo, vseen, m.center,
                 obs.depth, obs.mask, photo, pgrad, obs.sdf, obs.sdf_grad, (obs.roi[2], obs.roi[0]),
-                int(s.max_points), int(s.gn_steps), it_params)
+                int(s.max_points), int(s.gn_steps), it_params,
+                None if matches is None else matches.object_points, None if matches is None else matches.camera_points)
         self.last_inliers = inliers
         P = P.copy()
         P[:, :3, :3] = orthonormalize(P[:, :3, :3])

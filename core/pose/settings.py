@@ -80,6 +80,23 @@ class PoseSettings:
     flip_check_every: int = field(default=10, metadata={
         "help": "when tracking, re-check the flips every N frames and whenever seen IoU falls below T_s (0 = never)"})
 
+    # ---- keypoints (ours: SIFT matches to the posed start views, 3D from depth; core/pose/keypoints.py)
+    keypoints: bool = field(default=True, metadata={
+        "help": "weigh keypoint evidence from the posed start views (references or frame 0): SIFT matches with 3D points from depth, a RANSAC rigid fit as an extra hypothesis"})
+    kp_every: int = field(default=1, metadata={
+        "help": "when tracking, match keypoints every N frames and whenever seen IoU falls below T_s (0 = only on registration)"})
+    kp_previous: bool = field(default=True, metadata={
+        "help": "also match against the previous matched frame at its estimated pose (its real texture covers surface the model never saw)"})
+    kp_side: int = field(default=160, metadata={
+        "help": "object crops are resized to this side (pixels) for SIFT: small objects gain features, large ones cost less (0 = as captured)"})
+    kp_min_inliers: int = field(default=12, metadata={"help": "fewest RANSAC inliers for a keypoint pose to count"})
+    kp_inlier_dist: float = field(default=0.006, metadata={"help": "distance (m) within which a pose explains a keypoint match"})
+    w_kp: float = field(default=1.0, metadata={
+        "help": "weight of the keypoint term in refinement (point-to-point on the RANSAC inliers, per match; 0 = keypoints only as hypotheses)"})
+    kp_scale: float = field(default=0.004, metadata={"help": "Huber scale (m) of the keypoint term"})
+    kp_gain: float = field(default=2.0, metadata={
+        "help": "the keypoint pose replaces the tracked one when, refined, it explains this many times the matches the tracked pose does (and fits the depth about as well)"})
+
     # ---- selection (paper: T_u = T_s = 0.5)
     t_u: float = field(default=0.5, metadata={"help": "T_u: drop a hypothesis whose uncertainty rate exceeds this"})
     t_s: float = field(default=0.5, metadata={"help": "T_s: drop a hypothesis whose seen IoU is below this"})
@@ -99,10 +116,11 @@ class PoseSettings:
         for name in ("n_views", "n_inplane", "gn_steps", "refine_size", "track_size", "score_size", "max_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PoseSettings.{name}: must be >= 1, got {getattr(self, name)}")
-        for name in ("iters_register", "iters_track", "prune_keep", "prune_after", "photo_iters", "relocalize_after"):
+        for name in ("iters_register", "iters_track", "prune_keep", "prune_after", "photo_iters", "relocalize_after",
+                     "kp_every", "kp_min_inliers", "kp_side"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PoseSettings.{name}: must be >= 0, got {getattr(self, name)}")
         for name in ("depth_scale", "depth_reject", "sil_scale", "photo_scale", "crop_margin", "score_depth_tol",
-                     "max_rot_step", "max_trans_step"):
+                     "max_rot_step", "max_trans_step", "kp_inlier_dist", "kp_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PoseSettings.{name}: must be > 0, got {getattr(self, name)}")
