@@ -167,10 +167,16 @@ class PoseEstimator:
     # ------------------------------------------------------------------ helpers
 
     def _keypoint_fit(self, obs, near: np.ndarray | None = None):
-        """(matches, fit) of the frame against the keypoint views (those seen from nearest ``near``'s viewpoint);
-        fit None without enough inliers."""
+        """(all matches, the matches fitted, fit) of the frame against the keypoint views (those seen from nearest
+        ``near``'s viewpoint): the posed views' matches when their fit has enough inliers, else all, the previous
+        frame's included; fit None without enough inliers."""
         m = self._keypoints.match(obs, near)
-        return m, m.fit(min_inliers=self.settings.kp_min_inliers)
+        # The posed views speak first: the previous frame's pose is the tracker's own belief, and its matches
+        # (usually the most) would otherwise outvote a posed view that disagrees with a drifted track.
+        n = self.settings.kp_min_inliers
+        posed = m.posed()
+        fit = posed.fit(min_inliers=n)
+        return (m, posed, fit) if fit is not None else (m, m, m.fit(min_inliers=n))
 
     def _remember(self, pose: np.ndarray, low_confidence: bool) -> None:
         """The frame just matched becomes the keypoints' previous-frame view at ``pose``, unless that pose is in doubt."""
@@ -186,13 +192,13 @@ class PoseEstimator:
         """Replace ``pose`` (row ``i`` of ``d``) by the keypoint pose, refined, when that explains ``kp_gain`` times
         the matches ``pose`` does and fits the depth about as well. Returns (pose, details, row, replaced)."""
         s = self.settings
-        m, fit = matched
+        every, m, fit = matched
         if fit is None:
             return pose, d, i, False
         need = max(s.kp_min_inliers, s.kp_gain * max(int(m.support(pose)[0]), 1))
         if fit.n_inliers < need:
             return pose, d, i, False
-        Q = self._refine(refiner, obs, fit.pose[None], iters, m.subset(fit.pose))
+        Q = self._refine(refiner, obs, fit.pose[None], iters, every.subset(fit.pose))
         if m.support(Q)[0] < need:
             return pose, d, i, False
         geo = self._flip_test.geometry(self.model, obs, np.concatenate([pose[None], Q]))
@@ -322,8 +328,8 @@ class PoseEstimator:
         matched = None
         if self._keypoints is not None:
             matched = self._keypoint_fit(obs)
-            if matched[1] is not None:  # the keypoint pose competes as one more hypothesis
-                hyps = np.concatenate([matched[1].pose[None], hyps])
+            if matched[2] is not None:  # the keypoint pose competes as one more hypothesis
+                hyps = np.concatenate([matched[2].pose[None], hyps])
         t1 = time.perf_counter()
         n_hyp = len(hyps)
         if s.prune_keep > 0 and s.prune_keep < n_hyp and s.prune_after < s.iters_register:
@@ -386,8 +392,8 @@ class PoseEstimator:
         if self._keypoints is not None and s.kp_every > 0 and self._since_kp >= s.kp_every:
             matched = self._keypoint_fit(obs, start)
             self._since_kp = 0
-            if matched[1] is not None:  # the consensus of the matches joins the refinement
-                kp = matched[0].subset(matched[1].pose)
+            if matched[2] is not None:  # the matches the fit explains (previous frame's too) join the refinement
+                kp = matched[0].subset(matched[2].pose)
         t1 = time.perf_counter()
         P = self._refine(self.track_refiner, obs, start[None], s.iters_track, kp)
         t2 = time.perf_counter()

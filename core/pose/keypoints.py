@@ -46,9 +46,21 @@ class KeypointMatches:
     """(M, 3) camera-frame points of the frame (from its depth)."""
     inlier_dist: float
     """Distance (m) within which a pose explains a match."""
+    previous: np.ndarray | None = None
+    """(M,) bool: the match is to the previous frame (whose pose is the tracker's own), not to a posed view."""
 
     def __len__(self) -> int:
         return len(self.object_points)
+
+    def _take(self, keep: np.ndarray) -> "KeypointMatches":
+        prev = None if self.previous is None else self.previous[keep]
+        return KeypointMatches(self.object_points[keep], self.camera_points[keep], self.inlier_dist, prev)
+
+    def posed(self) -> "KeypointMatches":
+        """The matches to the posed views only (not to the previous frame)."""
+        if self.previous is None:
+            return self
+        return self._take(~self.previous)
 
     def support(self, poses: np.ndarray) -> np.ndarray:
         """(N,) number of matches each pose of (N, 4, 4) (or one (4, 4)) explains."""
@@ -62,7 +74,7 @@ class KeypointMatches:
         """The matches ``pose`` (4, 4) explains (a fit's inliers)."""
         P = np.asarray(pose, np.float64)
         keep = np.linalg.norm(self.object_points @ P[:3, :3].T + P[:3, 3] - self.camera_points, axis=1) < self.inlier_dist
-        return KeypointMatches(self.object_points[keep], self.camera_points[keep], self.inlier_dist)
+        return self._take(keep)
 
     def fit(self, iterations: int = 256, min_inliers: int = 8, seed: int = 0) -> KeypointFit | None:
         """RANSAC rigid fit (3-point samples, Kabsch), refitted on its inliers; None below ``min_inliers``."""
@@ -180,6 +192,7 @@ class KeypointViews:
         self._views: dict = {}
         self._previous: _ViewFeatures | None = None
         self._last: tuple | None = None
+
         self.update(views)
 
     @staticmethod
@@ -263,16 +276,26 @@ class KeypointViews:
         ``near``: a (4, 4) pose near the frame's (the tracked one); only the ``max_views`` views seen from
         nearest its viewpoint are searched. None searches all.
         """
+        import cv2
+
         empty = KeypointMatches(np.zeros((0, 3)), np.zeros((0, 3)), self.inlier_dist)
         self._last = None
-        views = self._nearest(near) + ([self._previous] if self._previous is not None else [])
+        views = self._nearest(near)
+        n_posed = sum(len(f.descriptors) for f in views)
+        if self._previous is not None:
+            views = views + [self._previous]
         if frame.mask is None or not np.any(frame.mask):
             return empty
         uv, d = self._detect(frame.rgb, np.asarray(frame.mask, bool), self.frame_pad)
         if d is None or len(d) < 2:
             return empty
         cam_all, ok_all = _points_at(np.asarray(frame.depth), np.asarray(frame.K, np.float64), uv)
-        self._last = (d[ok_all], cam_all[ok_all])
+        # What the next frame may match as the previous frame: features on the object only (inside the mask,
+        # off its outline). Background features would follow the camera, not the object, and pull towards "no motion".
+        inner = cv2.erode(np.asarray(frame.mask, np.uint8), np.ones((5, 5), np.uint8)) > 0
+        h, w = inner.shape
+        on_object = inner[np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)]
+        self._last = (d[ok_all & on_object], cam_all[ok_all & on_object])
         if sum(len(f.descriptors) for f in views) < 2:
             return empty
         descriptors = np.concatenate([f.descriptors for f in views])
@@ -288,7 +311,7 @@ class KeypointViews:
             return empty
         q, t = np.asarray(q), np.asarray(t)
         ok = ok_all[q]
-        return KeypointMatches(points[t][ok], cam_all[q][ok], self.inlier_dist)
+        return KeypointMatches(points[t][ok], cam_all[q][ok], self.inlier_dist, (t >= n_posed)[ok])
 
     def remember(self, pose: np.ndarray) -> None:
         """Make the frame of the last :meth:`match` the *previous frame* view, at ``pose`` (4, 4).
