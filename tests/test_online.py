@@ -255,6 +255,9 @@ class ScriptedEstimator:
     def set_model(self, mesh):
         self.models.append(mesh)
 
+    def set_keypoint_views(self, views):
+        self.keypoint_views = [(v.name, v.pose.copy()) for v in views]
+
 
 class RecordingBuilder:
     def __init__(self, sleep=0.0):
@@ -331,6 +334,23 @@ def test_full_method_pool_and_trigger(tmp_path):
     assert est.calls[0] == ("register", 0) and all(c[0] == "track" for c in est.calls[1:])
     assert len(est.models) == 4  # initial + 3 rebuilds handed to the pose engine
     assert (tmp_path / "run" / "model" / "rebuild_003_frame000008.ply").is_file()
+
+
+def test_keypoint_views_are_the_references_then_the_pool(tmp_path):
+    """The pose engine matches keypoints against the posed references and, in the full method, the pool's
+    frames at their estimated poses; the baseline has no pool, only the references."""
+    runner, _ = _runner(tmp_path, DEGS, IOUS, OnlineSettings(), name="full")
+    runner.run(progress=False)
+    est = ScriptedEstimator.instances[-1]
+    names = [v[0] for v in est.keypoint_views]
+    assert names[:2] == ["000000", "000001"]  # refs/ (its own names)
+    assert names[2:] == ["000000", "000001", "000002", "000003", "000004", "000005", "000007", "000008", "000009",
+                         "000010", "000011"]  # the final pool
+    np.testing.assert_allclose(est.keypoint_views[1][1], pose_y(40), atol=1e-9)  # a reference's own pose
+    np.testing.assert_allclose(est.keypoint_views[5][1], pose_y(DEGS[3]), atol=1e-9)  # an estimate
+    runner, _ = _runner(tmp_path, DEGS, IOUS, variant_settings("baseline"), name="baseline")
+    runner.run(progress=False)
+    assert [v[0] for v in ScriptedEstimator.instances[-1].keypoint_views] == ["000000", "000001"]
 
 
 def test_ablation_flags(tmp_path):

@@ -47,13 +47,14 @@ from .sampling import geodesic_sample, uncertainty_aware_sample
 from .settings import OnlineSettings, RunSettings
 
 CSV_COLUMNS = FRAME_COLUMNS + ("name", "pose_ms", "rebuild_ms", "triggered", "pool_size", "model_version",
-                               "low_confidence", "status", "reason", "ambiguous", "mask_source")
+                               "low_confidence", "status", "reason", "ambiguous", "mask_source", "anchored")
 """frames.csv: the RUN layout's columns first, then the loop's own (readers ignore extra columns).
 
 ``status``: ``ok``, ``low_confidence`` (the pose failed the uncertainty filters) or ``failed:<reason>``
 (``unreadable``, ``no_mask``, ``empty_mask``, ``full_mask``, ``no_depth``, ``pose_engine``); ``reason`` the detail.
 ``ambiguous`` (1/0): the frame could not tell the pose from a 180-degree flip (``core/pose/flips.py``); such a
-usable, confident frame has status ``ambiguous`` (SPEC section 9). ``mask_source``: where the frame's mask came
+usable, confident frame has status ``ambiguous`` (SPEC section 9). ``anchored`` (1/0): keypoint matches to the posed
+views replaced the tracked pose (``core/pose/keypoints.py``). ``mask_source``: where the frame's mask came
 from (``given``, ``tracker``, ``prior``; ``+collapsed`` when the source's estimate collapsed and was replaced)."""
 
 FULL_MASK_FRACTION = 0.95
@@ -103,6 +104,8 @@ class FrameRecord:
     """Why a failed frame failed (empty for a usable frame)."""
     mask_source: str = "given"
     """Where the frame's object mask came from (``given``, ``tracker``, ``prior``, ``+collapsed``)."""
+    anchored: bool = False
+    """Keypoint matches replaced the tracked pose (``core/pose/keypoints.py``)."""
 
     @classmethod
     def from_row(cls, row: dict, pose: np.ndarray) -> "FrameRecord":
@@ -121,7 +124,8 @@ class FrameRecord:
                    pool_size=int(f("pool_size")) if f("pool_size") == f("pool_size") else 0, triggered=b("triggered"),
                    rebuilt=b("rebuilt"), model_version=int(f("model_version")) if f("model_version") == f("model_version") else 0,
                    ms=f("ms"), pose_ms=f("pose_ms"), rebuild_ms=f("rebuild_ms"), reason=str(row.get("reason", "") or ""),
-                   ambiguous=b("ambiguous"), mask_source=str(row.get("mask_source", "given") or "given"))
+                   ambiguous=b("ambiguous"), mask_source=str(row.get("mask_source", "given") or "given"),
+                   anchored=b("anchored"))
 
     def csv_row(self) -> dict:
         return {
@@ -131,7 +135,7 @@ class FrameRecord:
             "pose_ms": f"{self.pose_ms:.2f}", "rebuild_ms": f"{self.rebuild_ms:.1f}", "triggered": int(self.triggered),
             "pool_size": self.pool_size, "model_version": self.model_version,
             "low_confidence": int(self.low_confidence), "status": self.status, "reason": self.reason,
-            "ambiguous": int(self.ambiguous), "mask_source": self.mask_source,
+            "ambiguous": int(self.ambiguous), "mask_source": self.mask_source, "anchored": int(self.anchored),
         }
 
 
@@ -746,6 +750,7 @@ class OnlineRunner:
             return self._failed(i, frame.name, "pose_engine", f"{type(e).__name__}: {e}", t0, applied)
         pose, score, iou, rate, low, status = _result_fields(result)
         ambiguous = bool(getattr(result, "ambiguous", False))
+        anchored = bool(getattr(result, "anchored", False))
         if i == 0 and s.start == "first_frame":
             pose = self.T0.copy()  # frame 0 defines the object frame
         pose_ms = (time.perf_counter() - tp) * 1000.0
@@ -795,7 +800,8 @@ class OnlineRunner:
                           low_confidence=low, status=row_status, in_pool=joined, pool_reason=reason,
                           pool_size=len(self.pool), triggered=triggered, rebuilt=applied,
                           model_version=self.model_version, ms=total_ms, pose_ms=pose_ms, rebuild_ms=rebuild_ms,
-                          ambiguous=ambiguous, reason="" if frame_ok else status, mask_source=mask_source)
+                          ambiguous=ambiguous, reason="" if frame_ok else status, mask_source=mask_source,
+                          anchored=anchored)
         return self._finish_frame(rec)
 
     def _finish_frame(self, rec: "FrameRecord") -> "FrameRecord":
@@ -1070,6 +1076,7 @@ class OnlineRunner:
                       "collapsed": [r.index for r in recs if r.mask_source.endswith("+collapsed")]},
             "n_ambiguous": sum(r.ambiguous for r in recs),
             "ambiguous_frames": [r.index for r in recs if r.ambiguous],
+            "anchored_frames": [r.index for r in recs if r.anchored],
             "rebuilds": [dataclasses.asdict(b) for b in self.builds],
             "pool": [e.index for e in self.pool.entries],
             "pool_replaced": self.pool.n_replaced,
