@@ -397,14 +397,24 @@ def _run_dask(todo, store, outcome, progress, on_progress, by_key, spec, setting
         waiting = list(todo)
         futures: dict[Any, str] = {}  # future -> task key
 
+        def free_slots() -> int:
+            try:
+                return sum(client.nthreads().values()) - len(futures)
+            except OSError:
+                return 0
+
         def submit_ready() -> None:
-            for t in list(waiting):
+            # At most one task per worker thread is handed over: a task Dask queues on a busy worker stays there
+            # (measured: a 10 s baseline waited 15 min behind a 20 min run while the other worker idled).
+            slots = free_slots()
+            for t in sorted(waiting, key=lambda t: -t.priority):  # stable: the plan's order among equals
                 deps = list(t.deps.values())
                 if any(k in outcome.failed for k in deps):
                     waiting.remove(t)
                     _note(outcome, progress, on_progress, t.key, error=_failed_dep(t, outcome.failed, by_key),
                           label=t.label)
-                elif all(k in outcome.records for k in deps):
+                elif slots > 0 and all(k in outcome.records for k in deps):
+                    slots -= 1
                     waiting.remove(t)
                     # retries=0: a task that raises would raise again; a dead worker's task is retried by the scheduler.
                     f = client.submit(execute, t, str(store.root), run_id, *[outcome.records[k] for k in deps],
@@ -412,12 +422,16 @@ def _run_dask(todo, store, outcome, progress, on_progress, by_key, spec, setting
                     futures[f] = t.key
 
         submit_ready()
-        while futures:
-            try:
-                done, _ = wait(list(futures), timeout=2, return_when="FIRST_COMPLETED")
-            except TimeoutError:  # nothing finished in 2 s: refresh the running count
-                done = set()
-            try:  # tasks assigned to workers, at most one per worker thread (the rest wait in the workers' queues)
+        while futures or waiting:
+            done = set()
+            if not futures:  # no worker free yet (a scheduler whose workers are still joining)
+                time.sleep(1.0)
+            else:
+                try:
+                    done, _ = wait(list(futures), timeout=2, return_when="FIRST_COMPLETED")
+                except TimeoutError:  # nothing finished in 2 s: refresh the running count
+                    pass
+            try:  # tasks on workers (one per worker thread, see submit_ready)
                 progress.running = min(sum(len(v) for v in client.processing().values()), sum(client.nthreads().values()))
             except OSError:
                 pass
@@ -430,9 +444,9 @@ def _run_dask(todo, store, outcome, progress, on_progress, by_key, spec, setting
                     exc = f.exception()
                     _note(outcome, progress, on_progress, key, error=f"{type(exc).__name__}: {exc}", label=t.label)
                 f.release()
-            if done:
+            if done or (waiting and free_slots() > 0):  # a task finished, or a worker joined
                 submit_ready()
-            elif on_progress:
+            if not done and on_progress:
                 on_progress(progress)
     finally:
         client.close()

@@ -14,7 +14,7 @@ import pytest
 from uapose.core.batch import ClusterSettings, Task, TaskStore, run_tasks
 
 
-def square(x: int, marks: str, key: str, sleep: float = 0.0) -> dict:
+def square(x: int, marks: str, key: str, sleep: float = 0.0, unused: dict | None = None) -> dict:
     """A cheap task that leaves a marker when it starts (with its process id) and when it finishes."""
     Path(marks, f"{key}.{os.getpid()}.{time.monotonic_ns()}.start").touch()
     time.sleep(sleep)
@@ -87,6 +87,34 @@ def test_killed_worker_task_is_retried_and_rerun_does_nothing(tmp_path, by_value
     assert again.ran == [] and sorted(again.skipped) == sorted(t.key for t in tasks)
     assert len(list(marks.iterdir())) == n_marks
     assert again.records["sum/2+3"]["result"]["value"] == 13
+
+
+@pytest.mark.slow
+def test_no_task_waits_behind_a_busy_worker_while_another_idles(tmp_path, by_value):
+    """A long task holds one worker; three tasks become ready at once while both workers are busy. Each must
+    run on the other worker as it frees up, before the long task ends (none queued behind it)."""
+    marks = tmp_path / "marks"
+    marks.mkdir()
+
+    def sq(x: int, sleep: float) -> Task:
+        return Task(f"sq/{x}", f"square {x}", "square", square, {"x": x, "marks": str(marks), "key": f"sq_{x}",
+                                                                 "sleep": sleep})
+
+    tasks = [sq(9, 8.0), sq(1, 0.5)]
+    for x, sleep in ((2, 0.8), (3, 0.8), (4, 0.8)):  # ready when sq/1 ends, while sq/9 runs
+        t = sq(x, sleep)
+        tasks.append(Task(t.key, t.label, t.kind, t.fn, t.kwargs, deps={"unused": "sq/1"}))
+    out = run_tasks(tasks, TaskStore(tmp_path / "out"), ClusterSettings(cluster="local:2"))
+    assert not out.failed and len(out.records) == 5
+
+    def when(key: str, what: str) -> tuple[int, int]:
+        (p,) = marks.glob(f"{key}.*.{what}")
+        return int(p.name.split(".")[1]), int(p.name.split(".")[2])
+
+    long_pid, long_end = when("sq_9", "finish")
+    for x in (2, 3, 4):
+        pid, t = when(f"sq_{x}", "finish")
+        assert pid != long_pid and t < long_end, f"sq_{x} waited behind the long task"
 
 
 @pytest.mark.parametrize("cluster", ["none", pytest.param("local:2", marks=pytest.mark.slow)])
