@@ -85,8 +85,8 @@ class PoseSettings:
         "help": "weigh keypoint evidence from the posed start views (references or frame 0): SIFT matches with 3D points from depth, a RANSAC rigid fit as an extra hypothesis"})
     kp_every: int = field(default=1, metadata={
         "help": "when tracking, match keypoints every N frames and whenever seen IoU falls below T_s (0 = only on registration)"})
-    kp_previous: bool = field(default=True, metadata={
-        "help": "also match against the previous matched frame at its estimated pose (its real texture covers surface the model never saw)"})
+    kp_previous: bool = field(default=False, metadata={
+        "help": "also match against the previous matched frame at its estimated pose (visual odometry: its real texture covers surface the model never saw, but its errors add up; docs/pose.md)"})
     kp_side: int = field(default=160, metadata={
         "help": "object crops are resized to this side (pixels) for SIFT: small objects gain features, large ones cost less (0 = as captured)"})
     kp_min_inliers: int = field(default=12, metadata={"help": "fewest RANSAC inliers for a keypoint pose to count"})
