@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera import transform_points
 from .observation import _single_thread_cv2
 
 
@@ -62,19 +63,18 @@ class KeypointMatches:
             return self
         return self._take(~self.previous)
 
+    def _explained(self, poses: np.ndarray) -> np.ndarray:
+        """(N, M) bool: match m lies within the inlier distance under pose n of (N, 4, 4) (or one (4, 4))."""
+        P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+        return np.linalg.norm(transform_points(P, self.object_points) - self.camera_points, axis=2) < self.inlier_dist
+
     def support(self, poses: np.ndarray) -> np.ndarray:
         """(N,) number of matches each pose of (N, 4, 4) (or one (4, 4)) explains."""
-        P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
-        if len(self) == 0:
-            return np.zeros(len(P), np.int64)
-        moved = self.object_points @ np.swapaxes(P[:, :3, :3], 1, 2) + P[:, None, :3, 3]
-        return (np.linalg.norm(moved - self.camera_points, axis=2) < self.inlier_dist).sum(1)
+        return self._explained(poses).sum(1)
 
     def subset(self, pose: np.ndarray) -> "KeypointMatches":
         """The matches ``pose`` (4, 4) explains (a fit's inliers)."""
-        P = np.asarray(pose, np.float64)
-        keep = np.linalg.norm(self.object_points @ P[:3, :3].T + P[:3, 3] - self.camera_points, axis=1) < self.inlier_dist
-        return self._take(keep)
+        return self._take(self._explained(pose)[0])
 
     def fit(self, iterations: int = 256, min_inliers: int = 8, seed: int = 0) -> KeypointFit | None:
         """RANSAC rigid fit (3-point samples, Kabsch), refitted on its inliers; None below ``min_inliers``."""
@@ -97,7 +97,7 @@ class KeypointMatches:
             R1, t1 = _kabsch(X[best][None], Y[best][None])
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R1[0], t1[0]
-            best = np.linalg.norm(X @ T[:3, :3].T + T[:3, 3] - Y, axis=1) < self.inlier_dist
+            best = self._explained(T)[0]
             if best.sum() < 3:
                 return None
         if best.sum() < min_inliers:
@@ -116,12 +116,6 @@ def _kabsch(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
     t = cy[:, 0] - np.einsum("kij,kj->ki", R, cx[:, 0])
     return R, t
-
-
-def _gray(rgb: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
 
 
 def _points_at(depth: np.ndarray, K: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -221,18 +215,13 @@ class KeypointViews:
                 feats = _ViewFeatures(np.zeros((0, 128), np.float32), np.zeros((0, 3)), _eye(T))
             else:
                 cam, ok = _points_at(v.depth, v.K, uv)
-                T_inv = np.linalg.inv(T)
-                feats = _ViewFeatures(d[ok], (cam @ T_inv[:3, :3].T + T_inv[:3, 3])[ok], _eye(T))
+                feats = _ViewFeatures(d[ok], transform_points(np.linalg.inv(T), cam[ok]), _eye(T))
             keep[key] = feats
         self._views = keep
 
     def __len__(self) -> int:
         """Features over all views."""
         return sum(len(f.descriptors) for f in self._views.values())
-
-    @property
-    def n_views(self) -> int:
-        return len(self._views)
 
     def _nearest(self, pose: np.ndarray | None) -> list[_ViewFeatures]:
         views = [f for f in self._views.values() if len(f.descriptors)]
@@ -254,7 +243,7 @@ class KeypointViews:
         m = mask[y0:y1, x0:x1].astype(np.uint8)
         if pad:
             m = cv2.dilate(m, np.ones((2 * pad + 1, 2 * pad + 1), np.uint8))
-        gray = _gray(rgb[y0:y1, x0:x1])
+        gray = cv2.cvtColor(np.ascontiguousarray(rgb[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
         scale = max(1.0, self.min_side / max(gray.shape))
         if self.max_side and max(gray.shape) * scale > self.max_side:
             scale = self.max_side / max(gray.shape)
@@ -276,8 +265,6 @@ class KeypointViews:
         ``near``: a (4, 4) pose near the frame's (the tracked one); only the ``max_views`` views seen from
         nearest its viewpoint are searched. None searches all.
         """
-        import cv2
-
         empty = KeypointMatches(np.zeros((0, 3)), np.zeros((0, 3)), self.inlier_dist)
         self._last = None
         views = self._nearest(near)
@@ -290,12 +277,7 @@ class KeypointViews:
         if d is None or len(d) < 2:
             return empty
         cam_all, ok_all = _points_at(np.asarray(frame.depth), np.asarray(frame.K, np.float64), uv)
-        # What the next frame may match as the previous frame: features on the object only (inside the mask,
-        # off its outline). Background features would follow the camera, not the object, and pull towards "no motion".
-        inner = cv2.erode(np.asarray(frame.mask, np.uint8), np.ones((5, 5), np.uint8)) > 0
-        h, w = inner.shape
-        on_object = inner[np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)]
-        self._last = (d[ok_all & on_object], cam_all[ok_all & on_object])
+        self._last = (frame.mask, uv, d, cam_all, ok_all)  # for remember(); nothing computed unless it is called
         if sum(len(f.descriptors) for f in views) < 2:
             return empty
         descriptors = np.concatenate([f.descriptors for f in views])
@@ -320,11 +302,18 @@ class KeypointViews:
         model never saw (where the model's colours are a guess and the refiner has nothing to hold
         on to), so a turn there is still followed, frame to frame.
         """
+        import cv2
+
         if self._last is None:
             return
-        d, cam = self._last
-        T_inv = np.linalg.inv(np.asarray(pose, np.float64))
-        self._previous = _ViewFeatures(d, cam @ T_inv[:3, :3].T + T_inv[:3, 3], _eye(np.asarray(pose, np.float64)))
+        mask, uv, d, cam, ok = self._last
+        # Features on the object only (inside the mask, off its outline): background features follow the camera,
+        # not the object, and pulled towards "no motion".
+        inner = cv2.erode(np.asarray(mask, np.uint8), np.ones((5, 5), np.uint8)) > 0
+        h, w = inner.shape
+        keep = ok & inner[np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)]
+        T = np.asarray(pose, np.float64)
+        self._previous = _ViewFeatures(d[keep], transform_points(np.linalg.inv(T), cam[keep]), _eye(T))
 
     def forget_previous(self) -> None:
         """Drop the previous-frame view (the track was lost or restarted)."""
