@@ -601,7 +601,7 @@ class OnlineRunner:
         round to sides the start never saw."""
         views = self.fixed_views or ([self._first_view] if self._first_view is not None else [])
         if self.settings.uses_pool and self.settings.pool_keypoints:
-            views = views + [e.frame for e in self.pool.entries if e.frame is not self._first_view]
+            views = views + [e.frame for e in self.pool.entries]  # frame 0 twice (first view, pool) is one key
         if views and hasattr(self.estimator, "set_keypoint_views"):
             self.estimator.set_keypoint_views(views)
 
