@@ -7,6 +7,8 @@ form at known poses, so the poses the keypoints recover are checked against the 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_pose_scenes import CYL_H, CYL_R, H, K, W, cylinder_mesh, pose_at, raycast_cylinder
@@ -100,7 +102,7 @@ def test_tracking_from_a_pose_turned_about_the_axis_is_brought_back_by_the_keypo
     wrong = test.pose @ np.block([[so3_exp(np.array([0, 0, np.radians(-30.0)])), np.zeros((3, 1))],
                                   [np.zeros((1, 3)), np.ones((1, 1))]])
     settings = PoseSettings(flip_test=False, relocalize_after=0, track_velocity=0.0, kp_every=1)
-    plain = PoseEstimator(mesh, PoseSettings(**{**settings.__dict__, "keypoints": False}))
+    plain = PoseEstimator(mesh, dataclasses.replace(settings, keypoints=False))
     stays = plain.track(test, wrong)
     assert angle(stays.pose, test.pose) > 10.0  # what the keypoints are for
     est = PoseEstimator(mesh, settings)
