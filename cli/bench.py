@@ -586,10 +586,21 @@ class BenchPlan:
     sequences: list
 
 
+def render_task_of(spec: SeqSpec, bench: BenchSettings, cache: Path):
+    """(the render task of one suite sequence, its cache name ``<sequence>-<content key>``)."""
+    from ..core.assets import ycb_mesh
+    from ..core.batch import Task
+
+    _, seq_key = sequence_settings(ycb_mesh(spec.obj), spec.motion, spec.seed, bench)
+    seq_name = f"{spec.name}-{seq_key}"
+    return Task(f"render/{seq_name}", f"{spec.name} / render", "render", render_task,
+                {"obj": spec.obj, "motion": spec.motion, "seed": spec.seed, "bench": dataclasses.asdict(bench),
+                 "cache": str(cache), "name": spec.name}, threads=bench.threads, priority=2), seq_name
+
+
 def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache: Path, out: Path, masks: str,
          background_rebuild: bool, peer_settings=None) -> BenchPlan:
     """One render and one model task per sequence, one task per (sequence, variant), keyed by content and settings."""
-    from ..core.assets import ycb_mesh
     from ..core.batch import Task
     from ..core.peers import PEER_VERSION, PeerSettings
 
@@ -598,14 +609,11 @@ def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache:
     peer_d = dataclasses.asdict(peer_settings or PeerSettings())
     ms = model_settings_for(bench)
     for spec in specs:
-        _, seq_key = sequence_settings(ycb_mesh(spec.obj), spec.motion, spec.seed, bench)
-        seq_name = f"{spec.name}-{seq_key}"
-        render_key = f"render/{seq_name}"
+        render, seq_name = render_task_of(spec, bench, cache)
+        render_key = render.key
         model_path = initial_model_path(seq_name, ms, cache)
         model_key = f"model/{model_path.stem}" + ("-segmenter" if masks == "segmenter" else "")
-        tasks.append(Task(render_key, f"{spec.name} / render", "render", render_task,
-                          {"obj": spec.obj, "motion": spec.motion, "seed": spec.seed, "bench": bench_d,
-                           "cache": str(cache), "name": spec.name}, threads=bench.threads, priority=2))
+        tasks.append(render)
         tasks.append(Task(model_key, f"{spec.name} / initial model", "model", model_task,
                           {"bench": bench_d, "cache": str(cache), "masks": masks, "seed": spec.seed},
                           deps={"rendered": render_key}, threads=bench.threads, priority=2))
@@ -647,7 +655,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="rebuild in a background thread (tracking goes on with the old model)")
     p.add_argument("--start", choices=("refs", "generated"), default="refs",
                    help="refs: the suite from 2 posed references (Tables 2 and 4); generated: the single-image start "
-                        "(full and baseline per generator, cli/bench_generated.py; sequential, not through the cluster)")
+                        "(full and baseline per generator, one task per sequence and generator, cli/bench_generated.py)")
     p.add_argument("--generators", nargs="+", choices=("simulated", "inflation"), default=None,
                    help="--start generated: which generators (default: both)")
     p.add_argument("--masks", choices=MASK_MODES, default="given",
@@ -700,11 +708,8 @@ def run(args: argparse.Namespace) -> int:
     out = out.resolve()
     specs = suite(objects, motions)
     if args.start == "generated":
-        import torch
-
         from .bench_generated import run_generated
 
-        torch.set_num_threads(max(1, bench.threads))
         return run_generated(args, bench, specs, cache, out)
     bp = plan(specs, variants, bench, cache, out, args.masks, bool(args.background_rebuild),
               dataclass_from_args(PeerSettings, args, prefix="peer-"))

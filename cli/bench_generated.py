@@ -9,8 +9,8 @@ depth and pose are never read by the method; the pose only scores the viewpoint 
 - ``inflation``: the weight-free generator of ``uapose generate``; its mesh is in the reference camera's
   axes, so the known view ``-z/-y`` is used.
 
-Each generator's start (viewpoint, labels, rescale, augmented views) is prepared once per sequence and
-shared by two runs: ``full`` (UA-Pose: T_gen, augmented views, completion) and ``baseline`` (the rescaled
+Each generator's start (viewpoint, labels, rescale, augmented views) is prepared once per sequence, in one
+task (``core.batch``: through the cluster, resumable, like the suite's) with its two runs: ``full`` (UA-Pose: T_gen, augmented views, completion) and ``baseline`` (the rescaled
 generated mesh as a fixed model, FoundationPose's use of it in the paper's table). Scored with frame-0
 alignment (the generated mesh has its own object frame). Written: DIR/generated_results.json and .md,
 DIR/generated/<sequence>-<generator>.ply (the generated meshes), DIR/runs_generated/<sequence>/<generator>/<variant>/.
@@ -95,45 +95,107 @@ def prepare(seq: Path, generator: str, seed: int, out: Path, pose_settings):
     return gsettings, gs, row
 
 
-def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
-    from ..core.assets import ycb_mesh
+def generated_task(rendered: dict, generator: str, seed: int, out: str, variants: list, bench: dict, name: str) -> dict:
+    """Task: one generator's start on one rendered sequence, prepared once, and its runs (``full``, ``baseline``), scored."""
     from ..core.io_utils import json_safe
     from ..core.pose.settings import PoseSettings
-    from .bench import _f, ensure_sequence, model_settings_for, run_variant
+    from .bench import run_variant
+
+    seq, out_p = Path(rendered["seq"]), Path(out)
+    pose_settings = PoseSettings()
+    gsettings, gs, row = prepare(seq, generator, seed, out_p / "generated", pose_settings)
+    runs = {}
+    for v in variants:
+        run_dir = out_p / "runs_generated" / name / generator / v
+        r = run_variant(seq, run_dir, v, None, model_settings_of(bench), pose_settings, progress=False,
+                        generated=gsettings, generated_start=gs, start="generated")
+        summary = json.loads((run_dir / "summary.json").read_text())
+        r.update(row, switch_frame=(summary.get("generated") or {}).get("t_gen_switch_frame"))
+        for k in ("per_frame_add_m", "per_frame_adds_m"):
+            r.pop(k, None)
+        runs[v] = r
+    return json_safe({"runs": runs})
+
+
+def model_settings_of(bench: dict):
+    from .bench import BenchSettings, model_settings_for
+
+    return model_settings_for(BenchSettings(**bench))
+
+
+def generated_plan(specs, generators: list, variants: list, bench, cache: Path, out: Path) -> tuple[list, dict]:
+    """The render tasks (the suite's own, shared with ``uapose bench``'s cache) and one task per (sequence,
+    generator); ``{(sequence, generator): task key}``."""
+    from ..core.batch import Task
+    from ..core.generated import GeneratedSettings
+    from ..core.pose.settings import PoseSettings
+    from .bench import _digest, render_task_of, variant_run_settings
+
+    tasks, keys = [], {}
+    bench_d = dataclasses.asdict(bench)
+    ms = model_settings_of(bench_d)
+    for spec in specs:
+        render, seq_name = render_task_of(spec, bench, cache)
+        tasks.append(render)
+        for g in generators:
+            what = {v: variant_run_settings(v, ms, PoseSettings(), generated=GeneratedSettings()).to_dict() for v in variants}
+            key = f"generated/{spec.name}/{g}-" + _digest({"seq": seq_name, "generator": g, "seed": spec.seed, "runs": what,
+                                                            "threads": bench.threads})
+            keys[(spec.name, g)] = key
+            tasks.append(Task(key, f"{spec.name} / {g}", "generated", generated_task,
+                              {"generator": g, "seed": spec.seed, "out": str(out), "variants": list(variants),
+                               "bench": bench_d, "name": spec.name},
+                              deps={"rendered": render.key}, threads=bench.threads, priority=1))
+    return tasks, keys
+
+
+def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
+    """``uapose bench --start generated``: the tasks through the cluster (resumable like the suite's)."""
+    from ..core.batch import ClusterSettings, TaskStore, finish, outcome_fields, run_tasks, tqdm_progress
+    from ..core.io_utils import json_safe
+    from ._settings import dataclass_from_args
 
     generators = args.generators or list(GENERATORS)
     variants = [v for v in (args.variants or ["full", "baseline"]) if v in ("full", "baseline")]
-    model_settings = model_settings_for(bench)
-    pose_settings = PoseSettings()
+    store = TaskStore(out)
+    tasks, keys = generated_plan(specs, generators, variants, bench, cache, out)
+    print(f"bench: single-image start, {len(specs)} sequences x {len(generators)} generators ({', '.join(generators)}) "
+          f"x {', '.join(variants)}; {len(tasks)} tasks; results -> {out}", flush=True)
     results: dict = {"bench": dataclasses.asdict(bench), "generators": generators, "variants": variants,
-                     "sequences": [], "runs": {}, "paper": PAPER_GENERATED}
+                     "sequences": [s.name for s in specs], "runs": {}, "paper": PAPER_GENERATED}
     t_all = time.perf_counter()
-    for spec in specs:
-        seq = ensure_sequence(ycb_mesh(spec.obj), spec.motion, spec.seed, bench, cache, spec.name)
-        results["sequences"].append(spec.name)
-        for g in generators:
-            gsettings, gs, row = prepare(seq, g, spec.seed, out / "generated", pose_settings)
-            print(f"bench: {spec.name} {g}: viewpoint error {_f(row.get('viewpoint_error_deg'), 1)} deg, scale error "
-                  f"{100 * row['scale_error']:+.1f}% (factor {row['chosen_factor']:.4g}), prepared in {row['prepare_s']:.0f} s",
-                  flush=True)
-            for v in variants:
-                run_dir = out / "runs_generated" / spec.name / g / v
-                t = time.perf_counter()
-                r = run_variant(seq, run_dir, v, None, model_settings, pose_settings, progress=False,
-                                generated=gsettings, generated_start=gs, start="generated")
-                summary = json.loads((run_dir / "summary.json").read_text())
-                r.update(row, switch_frame=(summary.get("generated") or {}).get("t_gen_switch_frame"))
-                for k in ("per_frame_add_m", "per_frame_adds_m"):
-                    r.pop(k, None)
-                results["runs"].setdefault(spec.name, {}).setdefault(g, {})[v] = r
-                print(f"bench: {spec.name:>22} {g:>10} {v:>9}: ADD {r['add_auc']:6.2f}  ADD-S {r['adds_auc']:6.2f}  "
-                      f"CD {_f(r['cd_cm'], 3)} cm  rebuilds {r['n_rebuild']:2d}  T_gen at {r['switch_frame']}  "
-                      f"({time.perf_counter() - t:.0f} s)", flush=True)
-                results["total_s"] = time.perf_counter() - t_all
-                (out / "generated_results.json").write_text(json.dumps(json_safe(results), indent=1))
-                (out / "generated_results.md").write_text(generated_markdown(results))
+
+    def write(records: dict) -> None:
+        results["runs"] = {}
+        for (name, g), key in keys.items():
+            if (rec := records.get(key)) is not None:
+                results["runs"].setdefault(name, {})[g] = rec["result"]["runs"]
+        results["total_s"] = time.perf_counter() - t_all
+        (out / "generated_results.json").write_text(json.dumps(json_safe(results), indent=1))
+        (out / "generated_results.md").write_text(generated_markdown(results))
+
+    update, close = tqdm_progress("bench")
+
+    def on_progress(p) -> None:
+        update(p)
+        rec = p.last
+        if rec is not None and rec.get("status") == "done" and rec["key"] in keys.values():
+            for v, r in rec["result"]["runs"].items():
+                print(f"bench: {rec['label']:>34} {v:>9}: ADD {r['add_auc']:6.2f}  ADD-S {r['adds_auc']:6.2f}  "
+                      f"rebuilds {r['n_rebuild']:2d}  scale error {100 * r['scale_error']:+.1f}%  "
+                      f"T_gen at {r['switch_frame']}", flush=True)
+            write({k: r for k in keys.values() if (r := store.done(k)) is not None})
+
+    try:
+        outcome = run_tasks(tasks, store, dataclass_from_args(ClusterSettings, args), on_progress)
+    finally:
+        close()
+    write(outcome.records)
+    results.update(outcome_fields(outcome))
+    (out / "generated_results.json").write_text(json.dumps(json_safe(results), indent=1))
     print((out / "generated_results.md").read_text())
-    return 0
+    return finish(outcome, f"bench --start generated ({results['total_s'] / 60:.1f} min)",
+                  f"{out / 'generated_results.json'}, {out / 'generated_results.md'}")
 
 
 def generated_markdown(results: dict) -> str:
@@ -143,18 +205,23 @@ def generated_markdown(results: dict) -> str:
              f"{len(results['sequences'])} sequences: {', '.join(results['sequences'])}. Reference: refs/rgb/000000.png "
              "with its mask (RGB only). Baseline = the rescaled generated mesh as a fixed model. AUC of ADD / ADD-S "
              "(0-10 cm, x100) after frame-0 alignment, CD in cm, scale error of the rescale (simulated: exact; "
-             "inflation: rescaled diameter against the scan's). Paper (YCB-Video subset, InstantMesh) in brackets.", "",
+             "inflation: rescaled diameter against the scan's). Means over the sequences finished so far.", "",
              "| generator | variant | ADD | ADD-S | CD | N_rebuild | scale error (mean abs) |", "|---|---|---|---|---|---|---|"]
     for g in results["generators"]:
         for v in results["variants"]:
             rs = [results["runs"][s][g][v] for s in results["sequences"] if v in results["runs"].get(s, {}).get(g, {})]
             if not rs:
                 continue
-            p = PAPER_GENERATED[v]
-            lines.append(f"| {g} | {v} | {_f(_mean([r['add_auc'] for r in rs]))} [{p['add_auc']}] | "
-                         f"{_f(_mean([r['adds_auc'] for r in rs]))} [{p['adds_auc']}] | {_f(_mean([r['cd_cm'] for r in rs]), 3)} "
-                         f"[{p['cd_cm']}] | {sum(r['n_rebuild'] for r in rs)} | "
+            lines.append(f"| {g} | {v} | {_f(_mean([r['add_auc'] for r in rs]))} | "
+                         f"{_f(_mean([r['adds_auc'] for r in rs]))} | {_f(_mean([r['cd_cm'] for r in rs]), 3)} | "
+                         f"{sum(r['n_rebuild'] for r in rs)} | "
                          f"{100 * _mean([abs(r['scale_error']) for r in rs]):.1f}% |")
+    lines += ["", "Not comparable, for orientation only: the paper's figures (real YCB-Video subset, InstantMesh meshes, "
+              "FoundationPose's networks on an RTX 3090; supplementary C):", "",
+              "| paper | ADD | ADD-S | CD |", "|---|---|---|---|"]
+    for v, name in (("baseline", "FoundationPose, generated mesh"), ("full", "UA-Pose")):
+        p = PAPER_GENERATED[v]
+        lines.append(f"| {name} | {p['add_auc']} | {p['adds_auc']} | {p['cd_cm']} |")
     lines += ["", "| sequence | generator | variant | ADD | ADD-S | CD | N_rebuild | scale error | viewpoint error | "
               "T_gen frame | prepare (s) | wall (s) |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in results["sequences"]:
@@ -164,5 +231,5 @@ def generated_markdown(results: dict) -> str:
                 lines.append(f"| {s} | {g} | {v} | {_f(r['add_auc'])} | {_f(r['adds_auc'])} | {_f(r['cd_cm'], 3)} | "
                              f"{r['n_rebuild']} | {100 * r['scale_error']:+.1f}% | {'-' if vp is None else f'{vp:.1f} deg'} | "
                              f"{r.get('switch_frame')} | {r['prepare_s']:.0f} | {r['wall_s']:.0f} |")
-    lines += ["", f"Total {results.get('total_s', 0) / 60:.1f} min on a shared 2-core machine.", ""]
+    lines += ["", f"This command's wall time: {results.get('total_s', 0) / 60:.1f} min (finished tasks of earlier commands not counted).", ""]
     return "\n".join(lines)
