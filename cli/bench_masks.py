@@ -3,7 +3,8 @@
 Per sequence: mean / min IoU of frames 1..N-1 against the sequence's own masks (frames without a mask
 file are not scored), the number of collapses, median / p90 milliseconds per frame. The prior is the
 ground-truth pose's projection perturbed by ``--perturb-mm`` / ``--perturb-deg`` per frame (``--prior gt``,
-needs ``annotated_poses/`` and ``model/``) or none. See docs/masks.md.
+needs ``annotated_poses/`` and ``model/``), what a run's loop saw (``--prior run --prior-run RUN ...``: its start
+model at its previous pose) or none. See docs/masks.md.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ class BenchMasksSettings:
 
     seq: list[str] = field(default_factory=list, metadata={"help": "sequence folders (SPEC layout or a dataset's, see --format)"})
     source: Literal["tracker", "prior"] = field(default="tracker", metadata={"help": "mask source: tracker (ImageMaskTracker) or prior (projection + depth)"})
-    prior: Literal["gt", "none"] = field(default="gt", metadata={"help": "prior passed to the source: gt = perturbed ground-truth projection, none"})
+    prior: Literal["gt", "run", "none"] = field(default="gt", metadata={"help": "prior passed to the source: gt = perturbed ground-truth projection, run = what a RUN's loop saw (--prior-run), none"})
+    prior_run: list[str] = field(default_factory=list, metadata={"help": "--prior run: one RUN folder per --seq (its start model at its previous frame's pose)"})
     perturb_mm: float = field(default=5.0, metadata={"help": "translation error of the stand-in prior's pose (mm)"})
     perturb_deg: float = field(default=3.0, metadata={"help": "rotation error of the stand-in prior's pose (deg)"})
     prior_depth: bool = field(default=True, metadata={"help": "pass the prior's rendered depth too (occluders in front of the object)"})
@@ -47,7 +49,7 @@ def bench_one(path: str, s: BenchMasksSettings, tracker_settings) -> dict:
     """Figures of one sequence (``TrackResult.summary`` plus the sequence's path)."""
     from ..core.datasets import open_sequence
     from ..core.masks import make_mask_source
-    from ..core.masks.evaluate import gt_prior_fn, track_sequence
+    from ..core.masks.evaluate import gt_prior_fn, run_prior_fn, track_sequence
     from ..core.mesh import load_mesh
 
     seq = open_sequence(path, object=s.object or None, format=s.format)
@@ -58,6 +60,8 @@ def bench_one(path: str, s: BenchMasksSettings, tracker_settings) -> dict:
         if model is None:
             raise SystemExit(f"bench-masks: {path}: --prior gt needs the ground-truth mesh (model/); use --prior none")
         prior = gt_prior_fn(load_mesh(model), s.perturb_mm, s.perturb_deg, s.seed)
+    elif s.prior == "run":
+        prior = run_prior_fn(s.prior_run[s.seq.index(path)], list(seq.names))
     source = make_mask_source(s.source, tracker_settings)
     res = track_sequence((seq[i] for i in range(n)), source, prior, s.prior_depth)
     return {"seq": str(path), **res.summary()}
@@ -69,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
     s = dataclass_from_args(BenchMasksSettings, args)
     if not s.seq:
         raise SystemExit("bench-masks: --seq: give at least one sequence folder")
+    if s.prior == "run" and len(s.prior_run) != len(s.seq):
+        raise SystemExit(f"bench-masks: --prior-run: give one RUN folder per --seq ({len(s.seq)}), got {len(s.prior_run)}")
     ts = dataclass_from_args(MaskTrackerSettings, args, prefix="tracker-")
     rows = []
     print(f"{'sequence':50s} {'mean IoU':>9s} {'min IoU':>8s} {'collapses':>9s} {'median ms':>9s} {'p90 ms':>7s}")

@@ -123,6 +123,38 @@ def test_prior_depth_rejects_an_occluder_of_the_object_colour(rng):
     assert results[False][0] > 0.5  # not vacuous: without the depth the tip is taken for the object
 
 
+def test_unseen_model_surface_is_not_taken_for_an_occluder(rng):
+    """A model built from two views guesses its unseen side: here it renders the object's right half 4 cm
+    behind the real surface. The real surface is then 'in front' of the prior there, which the occluder test
+    would cut away; given which pixels are unseen, the tracker keeps them (they lie on one continuous surface
+    with the seen half, where model and reading agree), while fingertips 2.5 cm in front of the object, one
+    over the seen and one over the unseen half, are still removed."""
+
+    def frame(obj, tips):
+        f = scene(obj, rng)
+        rgb, depth = f.rgb.copy(), f.depth.copy()
+        rgb[tips] = (220, 190, 40)  # the object's yellow
+        depth[tips] = 0.575
+        return Frame(rgb, depth, K)
+
+    results = {}
+    for tell_unseen in (False, True):
+        tracker = ImageMaskTracker()
+        tracker.start(frame(ellipse(50, 60), np.zeros((H, W), bool)), ellipse(50, 60))
+        for k in range(1, 6):
+            cx = 50 + 3 * k
+            full, tip_seen, tip_unseen = ellipse(cx, 60), ellipse(cx - 10, 60, 7, 7), ellipse(cx + 9, 60, 5, 5)
+            unseen = full & (XX > cx)
+            rendered = np.where(full, np.where(unseen, 0.64, 0.6), 0.0).astype(np.float32)
+            m, _ = tracker.mask(frame(full, tip_seen | tip_unseen), full, rendered, unseen if tell_unseen else None)
+        surface = unseen & ~tip_unseen
+        results[tell_unseen] = [(m & r).sum() / r.sum() for r in (surface, tip_seen, tip_unseen)]
+    kept, tip_seen_kept, tip_unseen_kept = results[True]
+    # kept < 1: the depth steps around the tip and the outline and the clean-up take a ring of pixels
+    assert kept > 0.75 and tip_seen_kept < 0.05 and tip_unseen_kept < 0.05, results
+    assert results[False][0] < 0.1, results  # not vacuous: without the unseen map that half is cut
+
+
 def test_collapse_is_flagged_and_falls_back(rng):
     obj = ellipse(50, 60)
     tracker = ImageMaskTracker()

@@ -70,8 +70,7 @@ def test_tracked_masks_follow_the_truth_and_keep_seen_iou_meaningful(first_mask_
     for i in range(1, len(seq)):
         f = seq[i]
         prev = seq.gt_poses()[i - 1]
-        prior, prior_depth = render_prior(mesh, f.K, prev, *f.depth.shape, ras)
-        mask, _ = tracker.mask(f, prior, prior_depth)
+        mask, _ = tracker.mask(f, *render_prior(mesh, f.K, prev, *f.depth.shape, ras))
         t = truth[seq.names[i]]
         assert (mask & t).sum() / (mask | t).sum() > 0.8
         true_pose = seq.gt_poses()[i]

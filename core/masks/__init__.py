@@ -10,7 +10,7 @@
 """
 
 from .base import MaskInfo, MaskSource, check_first_mask, mask_iou
-from .prior import PriorMaskSource, render_prior
+from .prior import Prior, PriorMaskSource, render_prior
 from .tracker import ImageMaskTracker, MaskTrackerSettings
 
 SOURCES = ("tracker", "prior", "sam2")
@@ -32,5 +32,5 @@ def make_mask_source(name: str, settings: MaskTrackerSettings | None = None, sam
     raise ValueError(f"mask source: unknown {name!r} (available: {', '.join(sorted(SOURCES))})")
 
 
-__all__ = ["ImageMaskTracker", "MaskInfo", "MaskSource", "MaskTrackerSettings", "PriorMaskSource", "SOURCES",
+__all__ = ["ImageMaskTracker", "MaskInfo", "MaskSource", "MaskTrackerSettings", "Prior", "PriorMaskSource", "SOURCES",
            "check_first_mask", "make_mask_source", "mask_iou", "render_prior"]

@@ -43,7 +43,9 @@ class MaskSource(Protocol):
     ``start`` is called once with frame 0 and its (H, W) bool mask; ``mask`` then once per later frame,
     in order, with ``prior`` = the (H, W) bool projection of the object at the predicted pose (None when the
     loop has no pose yet) and, optionally, ``prior_depth`` = that render's (H, W) float32 depth in metres
-    (0 outside), which lets a source tell an occluder in front of the object from the object. Sources must
+    (0 outside), which lets a source tell an occluder in front of the object from the object, and
+    ``prior_unseen`` = the (H, W) bool pixels where that render shows the model's unseen (uncertain) surface,
+    whose depth is a guess (``core.masks.prior.render_prior`` makes all three). Sources must
     treat the prior as a prior: a mask equal to the prior would make the pose engine's seen IoU compare the
     model with itself.
     """
@@ -54,8 +56,8 @@ class MaskSource(Protocol):
         """Learn the object from frame 0; raise ValueError when ``mask0`` is unusable."""
         ...
 
-    def mask(self, frame: Frame, prior: np.ndarray | None = None,
-             prior_depth: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+    def mask(self, frame: Frame, prior: np.ndarray | None = None, prior_depth: np.ndarray | None = None,
+             prior_unseen: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
         """(H, W) bool mask of the object in ``frame`` and what the source says about it."""
         ...
 

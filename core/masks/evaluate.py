@@ -8,6 +8,7 @@ perturbed by a rotation of ``deg`` about a random axis through the object centre
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
@@ -16,7 +17,7 @@ import numpy as np
 from ..se3 import so3_exp
 from ..sequence import Frame
 from .base import MaskSource, mask_iou
-from .prior import render_prior
+from .prior import Prior, render_prior
 
 
 def perturb_pose(T: np.ndarray, center: np.ndarray, mm: float, deg: float, rng: np.random.Generator) -> np.ndarray:
@@ -34,10 +35,6 @@ def perturb_pose(T: np.ndarray, center: np.ndarray, mm: float, deg: float, rng: 
     return out
 
 
-Prior = tuple[np.ndarray, np.ndarray]
-"""(mask (H, W) bool, depth (H, W) float32 metres) of a render at the predicted pose."""
-
-
 def gt_prior_fn(mesh, mm: float, deg: float, seed: int = 0, rasterizer=None) -> Callable[[Frame], Prior | None]:
     """A function frame -> (mask, depth) of ``mesh`` rendered at the frame's perturbed ground-truth pose
     (None when the frame has no pose)."""
@@ -52,6 +49,36 @@ def gt_prior_fn(mesh, mm: float, deg: float, seed: int = 0, rasterizer=None) -> 
         if frame.pose is None:
             return None
         T = perturb_pose(frame.pose, center, mm, deg, rng)
+        h, w = frame.depth.shape
+        return render_prior(mesh, frame.K, T, h, w, rasterizer)
+
+    return prior
+
+
+def run_prior_fn(run_dir, names: list[str], rasterizer=None) -> Callable[[Frame], Prior | None]:
+    """A function frame -> the prior a RUN's loop saw: the run's start model (``RUN/model/initial.ply``)
+    rendered at the run's pose of the frame before (None where it has none). Replays a mask source on the
+    priors of a real run: a model from two views, with its unseen side guessed, at tracked poses."""
+    from ..mesh import load_mesh
+    from ..run_folder import read_run_poses
+
+    if rasterizer is None:
+        from ..raster import get_rasterizer
+
+        rasterizer = get_rasterizer()
+    run_dir = Path(run_dir)
+    model = run_dir / "model" / "initial.ply"
+    if not model.is_file():
+        raise FileNotFoundError(f"prior run {run_dir}: no start model {model}")
+    mesh = load_mesh(model)
+    poses = read_run_poses(run_dir, names)
+    index = {n: i for i, n in enumerate(names)}
+
+    def prior(frame: Frame) -> Prior | None:
+        i = index.get(frame.name, 0)
+        T = poses[i - 1] if i > 0 else None
+        if T is None or not np.all(np.isfinite(T)):
+            return None
         h, w = frame.depth.shape
         return render_prior(mesh, frame.K, T, h, w, rasterizer)
 
@@ -96,11 +123,11 @@ def track_sequence(frames: Iterable[Frame], source: MaskSource,
     out = TrackResult()
     for f in it:
         p = prior(f) if prior is not None else None
-        pm, pd = (None, None) if p is None else (p[0], p[1] if prior_depth else None)
+        pm, pd, pu = (None, None, None) if p is None else (p.mask, p.depth, p.unseen) if prior_depth else (p.mask, None, None)
         truth = f.mask
         given = Frame(f.rgb, f.depth, f.K, None, None, f.name)  # the source must not see the answer
         t = time.perf_counter()
-        m, info = source.mask(given, pm, pd)
+        m, info = source.mask(given, pm, pd, pu)
         out.ms.append((time.perf_counter() - t) * 1000.0)
         out.names.append(f.name)
         out.iou.append(None if truth is None else mask_iou(m, truth))

@@ -9,6 +9,7 @@ model with itself). Kept as the reference point of ``uapose bench-masks``.
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -17,16 +18,25 @@ from ..sequence import Frame
 from .base import MaskInfo, check_first_mask
 
 
-def render_prior(mesh, K: np.ndarray, pose: np.ndarray, height: int, width: int,
-                 rasterizer=None) -> tuple[np.ndarray, np.ndarray]:
-    """The prior a loop passes to :meth:`MaskSource.mask`: (mask (H, W) bool, depth (H, W) float32 metres,
-    0 outside) of ``mesh`` rendered at the (4, 4) object-to-camera ``pose`` with intrinsics ``K``."""
+class Prior(NamedTuple):
+    """What the loop passes to :meth:`MaskSource.mask` besides the frame: a render at the predicted pose."""
+
+    mask: np.ndarray
+    """(H, W) bool projection of the model"""
+    depth: np.ndarray
+    """(H, W) float32 rendered depth in metres, 0 outside"""
+    unseen: np.ndarray
+    """(H, W) bool pixels showing the model's unseen (uncertain) surface, whose depth is a guess"""
+
+
+def render_prior(mesh, K: np.ndarray, pose: np.ndarray, height: int, width: int, rasterizer=None) -> Prior:
+    """The :class:`Prior` of ``mesh`` rendered at the (4, 4) object-to-camera ``pose`` with intrinsics ``K``."""
     if rasterizer is None:
         from ..raster import get_rasterizer
 
         rasterizer = get_rasterizer()
-    r = rasterizer.render(mesh, K, np.asarray(pose, dtype=np.float64)[None], height, width, maps=())
-    return r.mask[0], r.depth[0]
+    r = rasterizer.render(mesh, K, np.asarray(pose, dtype=np.float64)[None], height, width, maps=("uncertainty",))
+    return Prior(r.mask[0], r.depth[0], r.uncertainty[0])
 
 
 class PriorMaskSource:
@@ -48,9 +58,9 @@ class PriorMaskSource:
         self._z = (float(np.percentile(z, 2)), float(np.percentile(z, 98)))
         self._prev = m
 
-    def mask(self, frame: Frame, prior: np.ndarray | None = None,
-             prior_depth: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
-        """The prior inside the depth band; ``prior_depth`` is not used (the old behaviour had none)."""
+    def mask(self, frame: Frame, prior: np.ndarray | None = None, prior_depth: np.ndarray | None = None,
+             prior_unseen: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+        """The prior inside the depth band; ``prior_depth`` and ``prior_unseen`` are not used (the old behaviour had none)."""
         t0 = time.perf_counter()
         if self._prev is None:
             raise RuntimeError("PriorMaskSource.mask: call start(frame0, mask0) first")

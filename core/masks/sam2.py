@@ -111,8 +111,8 @@ class Sam2MaskSource:
             self.predictor.propagate_in_video_preflight(state)
         self._state, self._t, self._area = state, 0, int(m.sum())
 
-    def mask(self, frame: Frame, prior: np.ndarray | None = None,
-             prior_depth: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+    def mask(self, frame: Frame, prior: np.ndarray | None = None, prior_depth: np.ndarray | None = None,
+             prior_unseen: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
         import torch
 
         if self._state is None:

@@ -47,6 +47,7 @@ class MaskTrackerSettings:
     anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
     learn_rejected: float = field(default=1.0, metadata={"help": "pixels inside the prior but left out of the mask with colour log-odds below -this also teach the background (an occluder inside the projection); 0 = off"})
     occluder_margin: float = field(default=0.02, metadata={"help": "a reading this far (m) in front of the prior's rendered depth is an occluder (needs prior_depth)"})
+    unseen_occluder_margin: float = field(default=0.0, metadata={"help": "where the prior shows the model's unseen surface (prior_unseen), a reading on one continuous surface with the seen, agreeing part is the object unless it is more than this (m) in front of the guess; 0 = no bound"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
     depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
@@ -184,8 +185,8 @@ class ImageMaskTracker:
         self._learn(frame0, m, 1.0)
         self._prev = m
 
-    def mask(self, frame: Frame, prior: np.ndarray | None = None,
-             prior_depth: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+    def mask(self, frame: Frame, prior: np.ndarray | None = None, prior_depth: np.ndarray | None = None,
+             prior_unseen: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
         t0 = time.perf_counter()
         if self._prev is None:
             raise RuntimeError("ImageMaskTracker.mask: call start(frame0, mask0) first")
@@ -208,7 +209,13 @@ class ImageMaskTracker:
             assert box is not None
             y0, y1, x0, x1 = box
             d, pd = frame.depth[y0:y1, x0:x1], prior_depth[y0:y1, x0:x1]
-            occluder[y0:y1, x0:x1] = prior[y0:y1, x0:x1] & (d > 0) & (pd > 0) & (d < pd - s.occluder_margin)
+            pr = prior[y0:y1, x0:x1]
+            front = pr & (d > 0) & (pd > 0) & (d < pd - s.occluder_margin)
+            if prior_unseen is not None:
+                if np.shape(prior_unseen) != (h, w):
+                    raise ValueError(f"prior_unseen: shape {np.shape(prior_unseen)} does not match the frame {(h, w)}")
+                front &= ~self._object_surface(d, pd, pr, np.asarray(prior_unseen, bool)[y0:y1, x0:x1])
+            occluder[y0:y1, x0:x1] = front
             # The predicted pose says where the whole object is, the previous mask only where its visible
             # part was: an object coming out from behind a hand at another depth needs the union.
             z = pd[prior[y0:y1, x0:x1] & (pd > 0)]
@@ -309,6 +316,32 @@ class ImageMaskTracker:
         out = np.zeros((h, w), bool)
         out[y0:y1, x0:x1] = u8 > 0
         return out
+
+    def _object_surface(self, d: np.ndarray, pd: np.ndarray, pr: np.ndarray, unseen: np.ndarray) -> np.ndarray:
+        """(h, w) bool: the prior's unseen pixels whose reading belongs to the object's own surface.
+
+        The model's unseen surface is a guess (from two views it can sit centimetres off), so a reading in
+        front of it may be the object itself. It is, when it lies on one depth-continuous surface with
+        pixels where the seen model and the reading agree; an occluder (a gripper finger, a hand) is cut
+        off from them by a depth step. The optional ``unseen_occluder_margin`` bounds how far in front
+        of the guess the object may be.
+        """
+        s = self.settings
+        edge = np.zeros(d.shape, bool)
+        step = np.abs(np.diff(d, axis=1)) > s.depth_edge
+        edge[:, 1:] |= step
+        edge[:, :-1] |= step
+        step = np.abs(np.diff(d, axis=0)) > s.depth_edge
+        edge[1:] |= step
+        edge[:-1] |= step
+        n, labels = cv2.connectedComponents(((d > 0) & ~edge).astype(np.uint8), connectivity=4)
+        agree = pr & ~unseen & (d > 0) & (np.abs(d - pd) <= s.occluder_margin)
+        hits = np.bincount(labels[agree], minlength=n)
+        hits[0] = 0
+        on_object = (hits >= 20)[labels] & unseen
+        if s.unseen_occluder_margin > 0:
+            on_object &= d >= pd - s.unseen_occluder_margin
+        return on_object
 
     @staticmethod
     def _holes(u8: np.ndarray) -> np.ndarray:

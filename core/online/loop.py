@@ -846,13 +846,13 @@ class OnlineRunner:
                                            sam2_config=s.sam2_config, sam2_device=s.sam2_device)
             self._masks.start(self._mask_anchor, self._mask_anchor.mask)
             self._masks_tracking = True
-        prior = prior_depth = None
+        prior = None
         if self._prev_pose is not None:
             from ..masks import render_prior
 
             h, w = frame.depth.shape
-            prior, prior_depth = render_prior(self.model, frame.K, self._prev_pose, h, w, self._rasterizer)
-        frame.mask, info = self._masks.mask(frame, prior, prior_depth)
+            prior = render_prior(self.model, frame.K, self._prev_pose, h, w, self._rasterizer)
+        frame.mask, info = self._masks.mask(frame, *(prior or ()))
         self.mask_sources[info.source] = self.mask_sources.get(info.source, 0) + 1
         if frame.mask is not None:
             (self.run_dir / "masks").mkdir(exist_ok=True)
