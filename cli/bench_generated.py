@@ -99,7 +99,7 @@ def generated_task(rendered: dict, generator: str, seed: int, out: str, variants
     """Task: one generator's start on one rendered sequence, prepared once, and its runs (``full``, ``baseline``), scored."""
     from ..core.io_utils import json_safe
     from ..core.pose.settings import PoseSettings
-    from .bench import run_variant
+    from .bench import BenchSettings, model_settings_for, run_variant
 
     seq, out_p = Path(rendered["seq"]), Path(out)
     pose_settings = PoseSettings()
@@ -107,7 +107,7 @@ def generated_task(rendered: dict, generator: str, seed: int, out: str, variants
     runs = {}
     for v in variants:
         run_dir = out_p / "runs_generated" / name / generator / v
-        r = run_variant(seq, run_dir, v, None, model_settings_of(bench), pose_settings, progress=False,
+        r = run_variant(seq, run_dir, v, None, model_settings_for(BenchSettings(**bench)), pose_settings, progress=False,
                         generated=gsettings, generated_start=gs, start="generated")
         summary = json.loads((run_dir / "summary.json").read_text())
         r.update(row, switch_frame=(summary.get("generated") or {}).get("t_gen_switch_frame"))
@@ -117,23 +117,17 @@ def generated_task(rendered: dict, generator: str, seed: int, out: str, variants
     return json_safe({"runs": runs})
 
 
-def model_settings_of(bench: dict):
-    from .bench import BenchSettings, model_settings_for
-
-    return model_settings_for(BenchSettings(**bench))
-
-
 def generated_plan(specs, generators: list, variants: list, bench, cache: Path, out: Path) -> tuple[list, dict]:
     """The render tasks (the suite's own, shared with ``uapose bench``'s cache) and one task per (sequence,
     generator); ``{(sequence, generator): task key}``."""
     from ..core.batch import Task
     from ..core.generated import GeneratedSettings
     from ..core.pose.settings import PoseSettings
-    from .bench import _digest, render_task_of, variant_run_settings
+    from .bench import _digest, model_settings_for, render_task_of, variant_run_settings
 
     tasks, keys = [], {}
     bench_d = dataclasses.asdict(bench)
-    ms = model_settings_of(bench_d)
+    ms = model_settings_for(bench)
     for spec in specs:
         render, seq_name = render_task_of(spec, bench, cache)
         tasks.append(render)
