@@ -69,3 +69,31 @@ def test_plan_keys_follow_content_and_settings(tmp_path):
     assert seg.runs[("mustard_bottle_robot", "full")][0] != a.runs[("mustard_bottle_robot", "full")][0]
     key, run_dir = a.runs[("mustard_bottle_robot", "full")]
     assert run_dir.name == key.rsplit("/", 1)[1]
+
+
+def test_generated_plan_shares_the_suites_renders_and_keys_its_tasks(tmp_path):
+    import dataclasses
+
+    from conftest import ycb_mesh_path
+
+    from uapose.cli.bench import BenchSettings, plan
+    from uapose.cli.bench_generated import generated_plan
+
+    ycb_mesh_path("006_mustard_bottle")
+    specs = suite(["006_mustard_bottle", "005_tomato_soup_can"], ["robot"])
+    tasks, keys = generated_plan(specs, ["simulated", "inflation"], ["full", "baseline"], BenchSettings(),
+                                 tmp_path / "c", tmp_path / "o")
+    suite_renders = {t.key for t in plan(specs, ["full"], BenchSettings(), tmp_path / "c", tmp_path / "o", "given",
+                                         False).tasks if t.kind == "render"}
+    assert {t.key for t in tasks if t.kind == "render"} == suite_renders  # one cache, rendered once for both benches
+    gen = [t for t in tasks if t.kind == "generated"]
+    assert len(gen) == len(set(keys.values())) == 4 and {t.key for t in gen} == set(keys.values())
+    assert all(set(t.deps.values()) <= suite_renders for t in gen)  # a task waits for its sequence only
+    again, _ = generated_plan(specs, ["simulated", "inflation"], ["full", "baseline"], BenchSettings(),
+                              tmp_path / "c", tmp_path / "o")
+    assert [t.key for t in again] == [t.key for t in tasks]  # stable: a rerun skips finished tasks
+    fewer, fewer_keys = generated_plan(specs, ["simulated"], ["full"], BenchSettings(), tmp_path / "c", tmp_path / "o")
+    assert fewer_keys[("mustard_bottle_robot", "simulated")] != keys[("mustard_bottle_robot", "simulated")]
+    other, other_keys = generated_plan(specs, ["simulated"], ["full", "baseline"],
+                                       dataclasses.replace(BenchSettings(), model_steps=200), tmp_path / "c", tmp_path / "o")
+    assert other_keys[("mustard_bottle_robot", "simulated")] != keys[("mustard_bottle_robot", "simulated")]
