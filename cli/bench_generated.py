@@ -169,11 +169,13 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
         (out / "generated_results.md").write_text(generated_markdown(results))
 
     update, close = tqdm_progress("bench")
+    printed: set = set()
 
     def on_progress(p) -> None:
         update(p)
-        rec = p.last
-        if rec is not None and rec.get("status") == "done" and rec["key"] in keys.values():
+        rec = p.last  # the latest finished task, passed again with every later update
+        if rec is not None and rec.get("status") == "done" and rec["key"] in keys.values() and rec["key"] not in printed:
+            printed.add(rec["key"])
             for v, r in rec["result"]["runs"].items():
                 print(f"bench: {rec['label']:>34} {v:>9}: ADD {r['add_auc']:6.2f}  ADD-S {r['adds_auc']:6.2f}  "
                       f"rebuilds {r['n_rebuild']:2d}  scale error {100 * r['scale_error']:+.1f}%  "
