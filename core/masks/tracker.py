@@ -84,6 +84,18 @@ def _signed_distance(mask: np.ndarray) -> np.ndarray:
     return inside - outside
 
 
+def _depth_edges(depth: np.ndarray, step: float) -> np.ndarray:
+    """(h, w) bool pixels next to a depth step larger than ``step`` (m) to a 4-neighbour of an (h, w) depth map."""
+    edge = np.zeros(depth.shape, bool)
+    jump = np.abs(np.diff(depth, axis=1)) > step
+    edge[:, 1:] |= jump
+    edge[:, :-1] |= jump
+    jump = np.abs(np.diff(depth, axis=0)) > step
+    edge[1:] |= jump
+    edge[:-1] |= jump
+    return edge
+
+
 def _disk(r: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
@@ -327,14 +339,7 @@ class ImageMaskTracker:
         of the guess the object may be.
         """
         s = self.settings
-        edge = np.zeros(d.shape, bool)
-        step = np.abs(np.diff(d, axis=1)) > s.depth_edge
-        edge[:, 1:] |= step
-        edge[:, :-1] |= step
-        step = np.abs(np.diff(d, axis=0)) > s.depth_edge
-        edge[1:] |= step
-        edge[:-1] |= step
-        n, labels = cv2.connectedComponents(((d > 0) & ~edge).astype(np.uint8), connectivity=4)
+        n, labels = cv2.connectedComponents(((d > 0) & ~_depth_edges(d, s.depth_edge)).astype(np.uint8), connectivity=4)
         agree = pr & ~unseen & (d > 0) & (np.abs(d - pd) <= s.occluder_margin)
         hits = np.bincount(labels[agree], minlength=n)
         hits[0] = 0
@@ -361,15 +366,7 @@ class ImageMaskTracker:
         A surface is one segment when no step larger than ``depth_edge`` separates neighbouring pixels;
         the table behind a held object, or a box beside it, is cut off by the step, whatever its colour.
         """
-        valid = depth > 0
-        edge = np.zeros(depth.shape, bool)
-        step = np.abs(np.diff(depth, axis=1)) > self.settings.depth_edge
-        edge[:, 1:] |= step
-        edge[:, :-1] |= step
-        step = np.abs(np.diff(depth, axis=0)) > self.settings.depth_edge
-        edge[1:] |= step
-        edge[:-1] |= step
-        cont = (valid & depth_ok & ~edge).astype(np.uint8)
+        cont = ((depth > 0) & depth_ok & ~_depth_edges(depth, self.settings.depth_edge)).astype(np.uint8)
         n, labels = cv2.connectedComponents(cont, connectivity=4)
         if n <= 1:
             return np.zeros(depth.shape, np.float32)
