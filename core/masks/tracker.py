@@ -15,7 +15,8 @@ Per frame, on a crop around the previous mask and the prior (the predicted pose'
 4. **occluders in front** (when the loop also passes the prior's rendered depth): pixels whose reading lies
    more than ``occluder_margin`` in front of the rendered object surface are something between camera and
    object (a hand, a gripper finger) and are background whatever their colour; they also teach the
-   background colours.
+   background colours. Not so in front of the model's *unseen* surface (``prior_unseen``), which is a
+   guess: there a reading on one depth-continuous surface with the seen, agreeing part is the object.
 5. the summed log-odds are thresholded, optionally refined by ``cv2.grabCut`` (its GMMs see colour
    detail the histograms blur), cleaned morphologically, and only components touching the prior or the
    previous mask are kept.
