@@ -54,6 +54,15 @@ def scene(obj: np.ndarray | None, rng: np.random.Generator, occluder: np.ndarray
     return Frame(np.clip(rgb, 0, 255).astype(np.uint8), depth.astype(np.float32), K.copy())
 
 
+def with_fingertips(obj: np.ndarray, tips: np.ndarray, rng: np.random.Generator) -> Frame:
+    """:func:`scene` with fingertips of the object's own yellow 2.5 cm in front of it (at 0.575 m) at ``tips``."""
+    f = scene(obj, rng)
+    rgb, depth = f.rgb.copy(), f.depth.copy()
+    rgb[tips] = (220, 190, 40)
+    depth[tips] = 0.575
+    return Frame(rgb, depth, K)
+
+
 # ---------------------------------------------------------------------------------------------- tracker
 
 
@@ -103,21 +112,14 @@ def test_prior_depth_rejects_an_occluder_of_the_object_colour(rng):
     """A fingertip coloured like the object, 2.5 cm in front of it, inside its outline: neither colour nor the
     depth band nor the outline can tell them apart; the rendered depth of the prior can."""
 
-    def frame(obj, tip):
-        f = scene(obj, rng)
-        rgb, depth = f.rgb.copy(), f.depth.copy()
-        rgb[tip] = (220, 190, 40)  # the object's yellow
-        depth[tip] = 0.575
-        return Frame(rgb, depth, K)
-
     results = {}
     for use_depth in (False, True):
         tracker = ImageMaskTracker()
-        tracker.start(frame(ellipse(50, 60), ellipse(50, 60, 7, 7)), ellipse(50, 60) & ~ellipse(50, 60, 7, 7))
+        tracker.start(with_fingertips(ellipse(50, 60), ellipse(50, 60, 7, 7), rng), ellipse(50, 60) & ~ellipse(50, 60, 7, 7))
         for k in range(1, 5):
             full, tip = ellipse(50 + 3 * k, 60), ellipse(50 + 3 * k, 60, 7, 7)
             rendered = np.where(full, 0.6, 0.0).astype(np.float32)  # the object's surface at the prior
-            m, _ = tracker.mask(frame(full, tip), full, rendered if use_depth else None)
+            m, _ = tracker.mask(with_fingertips(full, tip, rng), full, rendered if use_depth else None)
         results[use_depth] = (m & tip).sum() / tip.sum(), mask_iou(m, full & ~tip)
     assert results[True][0] < 0.05 and results[True][1] > 0.9
     assert results[False][0] > 0.5  # not vacuous: without the depth the tip is taken for the object
@@ -130,23 +132,16 @@ def test_unseen_model_surface_is_not_taken_for_an_occluder(rng):
     with the seen half, where model and reading agree), while fingertips 2.5 cm in front of the object, one
     over the seen and one over the unseen half, are still removed."""
 
-    def frame(obj, tips):
-        f = scene(obj, rng)
-        rgb, depth = f.rgb.copy(), f.depth.copy()
-        rgb[tips] = (220, 190, 40)  # the object's yellow
-        depth[tips] = 0.575
-        return Frame(rgb, depth, K)
-
     results = {}
     for tell_unseen in (False, True):
         tracker = ImageMaskTracker()
-        tracker.start(frame(ellipse(50, 60), np.zeros((H, W), bool)), ellipse(50, 60))
+        tracker.start(with_fingertips(ellipse(50, 60), np.zeros((H, W), bool), rng), ellipse(50, 60))
         for k in range(1, 6):
             cx = 50 + 3 * k
             full, tip_seen, tip_unseen = ellipse(cx, 60), ellipse(cx - 10, 60, 7, 7), ellipse(cx + 9, 60, 5, 5)
             unseen = full & (XX > cx)
             rendered = np.where(full, np.where(unseen, 0.64, 0.6), 0.0).astype(np.float32)
-            m, _ = tracker.mask(frame(full, tip_seen | tip_unseen), full, rendered, unseen if tell_unseen else None)
+            m, _ = tracker.mask(with_fingertips(full, tip_seen | tip_unseen, rng), full, rendered, unseen if tell_unseen else None)
         surface = unseen & ~tip_unseen
         results[tell_unseen] = [(m & r).sum() / r.sum() for r in (surface, tip_seen, tip_unseen)]
     kept, tip_seen_kept, tip_unseen_kept = results[True]
