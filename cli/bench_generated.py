@@ -102,12 +102,12 @@ def generated_task(rendered: dict, generator: str, seed: int, out: str, variants
     from .bench import BenchSettings, model_settings_for, run_variant
 
     seq, out_p = Path(rendered["seq"]), Path(out)
-    pose_settings = PoseSettings()
+    pose_settings, model_settings = PoseSettings(), model_settings_for(BenchSettings(**bench))
     gsettings, gs, row = prepare(seq, generator, seed, out_p / "generated", pose_settings)
     runs = {}
     for v in variants:
         run_dir = out_p / "runs_generated" / name / generator / v
-        r = run_variant(seq, run_dir, v, None, model_settings_for(BenchSettings(**bench)), pose_settings, progress=False,
+        r = run_variant(seq, run_dir, v, None, model_settings, pose_settings, progress=False,
                         generated=gsettings, generated_start=gs, start="generated")
         summary = json.loads((run_dir / "summary.json").read_text())
         r.update(row, switch_frame=(summary.get("generated") or {}).get("t_gen_switch_frame"))
@@ -128,11 +128,11 @@ def generated_plan(specs, generators: list, variants: list, bench, cache: Path, 
     tasks, keys = [], {}
     bench_d = dataclasses.asdict(bench)
     ms = model_settings_for(bench)
+    what = {v: variant_run_settings(v, ms, PoseSettings(), generated=GeneratedSettings()).to_dict() for v in variants}
     for spec in specs:
         render, seq_name = render_task_of(spec, bench, cache)
         tasks.append(render)
         for g in generators:
-            what = {v: variant_run_settings(v, ms, PoseSettings(), generated=GeneratedSettings()).to_dict() for v in variants}
             key = f"generated/{spec.name}/{g}-" + _digest({"seq": seq_name, "generator": g, "seed": spec.seed, "runs": what,
                                                             "threads": bench.threads})
             keys[(spec.name, g)] = key
@@ -169,26 +169,27 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
         (out / "generated_results.md").write_text(generated_markdown(results))
 
     update, close = tqdm_progress("bench")
-    printed: set = set()
+    cluster = dataclass_from_args(ClusterSettings, args)
+    # earlier commands' records too, unless --force runs them again
+    finished = {} if cluster.force else {k: r for k in keys.values() if (r := store.done(k)) is not None}
 
     def on_progress(p) -> None:
         update(p)
         rec = p.last  # the latest finished task, passed again with every later update
-        if rec is not None and rec.get("status") == "done" and rec["key"] in keys.values() and rec["key"] not in printed:
-            printed.add(rec["key"])
+        if rec is not None and rec.get("status") == "done" and rec["key"] in keys.values() and rec["key"] not in finished:
+            finished[rec["key"]] = rec
             for v, r in rec["result"]["runs"].items():
                 print(f"bench: {rec['label']:>34} {v:>9}: ADD {r['add_auc']:6.2f}  ADD-S {r['adds_auc']:6.2f}  "
                       f"rebuilds {r['n_rebuild']:2d}  scale error {100 * r['scale_error']:+.1f}%  "
                       f"T_gen at {r['switch_frame']}", flush=True)
-            write({k: r for k in keys.values() if (r := store.done(k)) is not None})
+            write(finished)
 
     try:
-        outcome = run_tasks(tasks, store, dataclass_from_args(ClusterSettings, args), on_progress)
+        outcome = run_tasks(tasks, store, cluster, on_progress)
     finally:
         close()
-    write(outcome.records)
     results.update(outcome_fields(outcome))
-    (out / "generated_results.json").write_text(json.dumps(json_safe(results), indent=1))
+    write(outcome.records)
     print((out / "generated_results.md").read_text())
     return finish(outcome, f"bench --start generated ({results['total_s'] / 60:.1f} min)",
                   f"{out / 'generated_results.json'}, {out / 'generated_results.md'}")

@@ -123,7 +123,9 @@ def track_sequence(frames: Iterable[Frame], source: MaskSource,
     out = TrackResult()
     for f in it:
         p = prior(f) if prior is not None else None
-        pm, pd, pu = (None, None, None) if p is None else (p.mask, p.depth, p.unseen) if prior_depth else (p.mask, None, None)
+        pm, pd, pu = (None, None, None) if p is None else p
+        if not prior_depth:
+            pd = pu = None
         truth = f.mask
         given = Frame(f.rgb, f.depth, f.K, None, None, f.name)  # the source must not see the answer
         t = time.perf_counter()

@@ -48,7 +48,6 @@ class MaskTrackerSettings:
     anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
     learn_rejected: float = field(default=1.0, metadata={"help": "pixels inside the prior but left out of the mask with colour log-odds below -this also teach the background (an occluder inside the projection); 0 = off"})
     occluder_margin: float = field(default=0.02, metadata={"help": "a reading this far (m) in front of the prior's rendered depth is an occluder (needs prior_depth)"})
-    unseen_occluder_margin: float = field(default=0.0, metadata={"help": "where the prior shows the model's unseen surface (prior_unseen), a reading on one continuous surface with the seen, agreeing part is the object unless it is more than this (m) in front of the guess; 0 = no bound"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
     depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
@@ -336,18 +335,14 @@ class ImageMaskTracker:
         The model's unseen surface is a guess (from two views it can sit centimetres off), so a reading in
         front of it may be the object itself. It is, when it lies on one depth-continuous surface with
         pixels where the seen model and the reading agree; an occluder (a gripper finger, a hand) is cut
-        off from them by a depth step. The optional ``unseen_occluder_margin`` bounds how far in front
-        of the guess the object may be.
+        off from them by a depth step.
         """
         s = self.settings
         n, labels = cv2.connectedComponents(((d > 0) & ~_depth_edges(d, s.depth_edge)).astype(np.uint8), connectivity=4)
         agree = pr & ~unseen & (d > 0) & (np.abs(d - pd) <= s.occluder_margin)
         hits = np.bincount(labels[agree], minlength=n)
         hits[0] = 0
-        on_object = (hits >= 20)[labels] & unseen
-        if s.unseen_occluder_margin > 0:
-            on_object &= d >= pd - s.unseen_occluder_margin
-        return on_object
+        return (hits >= 20)[labels] & unseen
 
     @staticmethod
     def _holes(u8: np.ndarray) -> np.ndarray:
