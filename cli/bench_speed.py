@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import shlex
@@ -35,6 +36,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -101,7 +103,11 @@ def bench_sequence(s: BenchSpeedSettings) -> Path:
     spec = suite([s.object], [s.motion])[0]
     bench = BenchSettings(frames=s.frames, width=s.width, height=s.height)
     cache = Path(s.cache) if s.cache else REPO_ROOT / ".cache" / "bench"
-    return ensure_sequence(ycb_mesh(spec.obj), spec.motion, spec.seed, bench, cache.resolve(), spec.name)
+    args = (ycb_mesh(spec.obj), spec.motion, spec.seed, bench, cache.resolve(), spec.name)
+    # Rendered in a child process: Linux keeps the parent's peak RSS at fork in every child's ru_maxrss, so a
+    # parent grown by Blender (about 1 GiB) would be every timed run's "peak memory".
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(ensure_sequence, *args).result()
 
 
 # ------------------------------------------------------------------------------------------ one run
