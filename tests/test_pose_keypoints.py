@@ -15,7 +15,7 @@ from test_pose_scenes import CYL_H, CYL_R, H, K, W, cylinder_mesh, pose_at, rayc
 
 from uapose.core.mesh import ObjectMesh
 from uapose.core.pose import PoseEstimator, PoseSettings
-from uapose.core.pose.keypoints import KeypointMatches, KeypointViews, ratio_matches
+from uapose.core.pose.keypoints import KeypointMatches, KeypointViews
 from uapose.core.se3 import geodesic_angle, so3_exp
 from uapose.core.sequence import Frame
 
@@ -113,19 +113,3 @@ def test_tracking_from_a_pose_turned_about_the_axis_is_brought_back_by_the_keypo
     # and a pose that is already right is left alone
     again = est.track(test, test.pose)
     assert not again.anchored and angle(again.pose, test.pose) < 1.0
-
-
-def test_ratio_matches_equal_opencvs_brute_force():
-    """The matrix-product search keeps exactly the matches of OpenCV's brute-force knnMatch + ratio test."""
-    import cv2
-
-    rng = np.random.default_rng(3)
-    # SIFT-like: non-negative, clustered (near duplicates make the ratio test bite), 128-d
-    centres = rng.uniform(0, 120, (300, 128)).astype(np.float32)
-    train = (centres[rng.integers(0, 300, 900)] + rng.normal(0, 6, (900, 128))).clip(0).astype(np.float32)
-    query = (train[rng.integers(0, 900, 300)] + rng.normal(0, 10, (300, 128))).clip(0).astype(np.float32)
-    q, t = ratio_matches(query, train, 0.8)
-    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(query, train, k=2)
-    ref = {(p[0].queryIdx, p[0].trainIdx) for p in pairs if len(p) == 2 and p[0].distance < 0.8 * p[1].distance}
-    assert 20 < len(ref) < 300  # the test passes and rejects some
-    assert set(zip(q.tolist(), t.tolist())) == ref

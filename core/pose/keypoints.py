@@ -118,29 +118,6 @@ def _kabsch(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, t
 
 
-def ratio_matches(query: np.ndarray, train: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest-neighbour matches passing Lowe's ratio test: (query indices (M,), train indices (M,)).
-
-    Exhaustive L2 search of (Q, 128) ``query`` against (T, 128) ``train`` (T >= 2), as OpenCV's brute-force
-    ``knnMatch(k=2)`` does, but through one matrix product: 2x faster on 2 cores for ~500 x 3000 SIFT
-    descriptors, the size a frame meets once the memory pool's frames are keypoint views (docs/speed.md).
-    """
-    q = np.asarray(query, np.float32)
-    tr = np.asarray(train, np.float32)
-    # |q - t|^2 = |q|^2 + |t|^2 - 2 q.t; |q|^2 is the same along a row, so it is added to the two winners only
-    d2 = (tr * tr).sum(1)[None, :] - 2.0 * (q @ tr.T)
-    rows = np.arange(len(q))
-    first = d2.argmin(1)
-    best = d2[rows, first]
-    d2[rows, first] = np.inf
-    second = d2[rows, d2.argmin(1)]
-    qn = (q * q).sum(1)
-    dist1 = np.sqrt(np.maximum(best + qn, 0.0))
-    dist2 = np.sqrt(np.maximum(second + qn, 0.0))
-    keep = dist1 < ratio * dist2
-    return rows[keep], first[keep]
-
-
 def _points_at(depth: np.ndarray, K: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera points (M, 3) at pixel positions ``uv`` (M, 2) and which of them had a depth reading (M,)."""
     h, w = depth.shape
@@ -205,6 +182,7 @@ class KeypointViews:
         self.frame_pad = int(frame_pad)
         self.max_views = int(max_views)
         self._sift = cv2.SIFT_create(nfeatures=int(n_features))
+        self._matcher = cv2.BFMatcher(cv2.NORM_L2)
         self._views: dict = {}
         self._previous: _ViewFeatures | None = None
         self._last: tuple | None = None
@@ -304,9 +282,16 @@ class KeypointViews:
             return empty
         descriptors = np.concatenate([f.descriptors for f in views])
         points = np.concatenate([f.object_points for f in views])
-        q, t = ratio_matches(d, descriptors, self.ratio)
-        if not len(q):
+        with _single_thread_cv2():
+            pairs = self._matcher.knnMatch(d, descriptors, k=2)
+        q, t = [], []
+        for p in pairs:
+            if len(p) == 2 and p[0].distance < self.ratio * p[1].distance:
+                q.append(p[0].queryIdx)
+                t.append(p[0].trainIdx)
+        if not q:
             return empty
+        q, t = np.asarray(q), np.asarray(t)
         ok = ok_all[q]
         return KeypointMatches(points[t][ok], cam_all[q][ok], self.inlier_dist, (t >= n_posed)[ok])
 
