@@ -153,6 +153,9 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
     variants = [v for v in (args.variants or ["full", "baseline"]) if v in ("full", "baseline")]
     store = TaskStore(out)
     tasks, keys = generated_plan(specs, generators, variants, bench, cache, out)
+    # The report covers every generator's finished tasks in this folder: two commands, one per generator, then
+    # do not overwrite each other's rows.
+    _, report_keys = generated_plan(specs, list(GENERATORS), variants, bench, cache, out)
     print(f"bench: single-image start, {len(specs)} sequences x {len(generators)} generators ({', '.join(generators)}) "
           f"x {', '.join(variants)}; {len(tasks)} tasks; results -> {out}", flush=True)
     results: dict = {"bench": dataclasses.asdict(bench), "generators": generators, "variants": variants,
@@ -161,9 +164,10 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
 
     def write(records: dict) -> None:
         results["runs"] = {}
-        for (name, g), key in keys.items():
+        for (name, g), key in report_keys.items():
             if (rec := records.get(key)) is not None:
                 results["runs"].setdefault(name, {})[g] = rec["result"]["runs"]
+        results["generators"] = [g for g in GENERATORS if any(g in r for r in results["runs"].values())]
         results["total_s"] = time.perf_counter() - t_all
         (out / "generated_results.json").write_text(json.dumps(json_safe(results), indent=1))
         (out / "generated_results.md").write_text(generated_markdown(results))
@@ -171,7 +175,7 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
     update, close = tqdm_progress("bench")
     cluster = dataclass_from_args(ClusterSettings, args)
     # earlier commands' records too, unless --force runs them again
-    finished = {} if cluster.force else {k: r for k in keys.values() if (r := store.done(k)) is not None}
+    finished = {} if cluster.force else {k: r for k in report_keys.values() if (r := store.done(k)) is not None}
 
     def on_progress(p) -> None:
         update(p)
@@ -189,7 +193,8 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
     finally:
         close()
     results.update(outcome_fields(outcome))
-    write(outcome.records)
+    # this command's records, and whatever another command finished meanwhile
+    write({**{k: r for k in report_keys.values() if (r := store.done(k)) is not None}, **outcome.records})
     print((out / "generated_results.md").read_text())
     return finish(outcome, f"bench --start generated ({results['total_s'] / 60:.1f} min)",
                   f"{out / 'generated_results.json'}, {out / 'generated_results.md'}")

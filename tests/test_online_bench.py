@@ -97,3 +97,37 @@ def test_generated_plan_shares_the_suites_renders_and_keys_its_tasks(tmp_path):
     other, other_keys = generated_plan(specs, ["simulated"], ["full", "baseline"],
                                        dataclasses.replace(BenchSettings(), model_steps=200), tmp_path / "c", tmp_path / "o")
     assert other_keys[("mustard_bottle_robot", "simulated")] != keys[("mustard_bottle_robot", "simulated")]
+
+
+def test_generated_report_keeps_the_other_generators_finished_rows(tmp_path):
+    """Two commands on one folder, one per generator: each report has both generators' finished tasks."""
+    import json
+
+    from conftest import ycb_mesh_path
+
+    from uapose.cli import main
+    from uapose.cli.bench import BenchSettings
+    from uapose.cli.bench_generated import generated_plan
+    from uapose.core.batch import TaskStore
+
+    ycb_mesh_path("006_mustard_bottle")
+    out, cache = tmp_path / "o", tmp_path / "c"
+    specs = suite(["006_mustard_bottle"], ["robot"])
+    tasks, keys = generated_plan(specs, ["simulated", "inflation"], ["full", "baseline"], BenchSettings(), cache, out)
+    store = TaskStore(out)
+    adds = {"simulated": 91.0, "inflation": 42.0}
+    for t in tasks:  # every task finished earlier (by "another command"): nothing runs now
+        run = {"add_auc": adds.get(t.kwargs.get("generator"), 0.0), "adds_auc": 95.0, "cd_cm": 0.2, "n_rebuild": 1,
+               "scale_error": 0.01, "prepare_s": 1.0, "wall_s": 2.0}
+        rec = {"key": t.key, "label": t.label, "status": "done",
+               "result": {"runs": {"full": run, "baseline": run}} if t.kind == "generated" else {"seq": str(cache)}}
+        store.path(t.key).parent.mkdir(parents=True, exist_ok=True)
+        store.path(t.key).write_text(json.dumps(rec))
+    rc = main(["bench", "--start", "generated", "--generators", "simulated", "--objects", "006_mustard_bottle",
+               "--motions", "robot", "--out", str(out), "--cache", str(cache), "--cluster", "local:1"])
+    assert rc == 0
+    report = json.loads((out / "generated_results.json").read_text())
+    runs = report["runs"]["mustard_bottle_robot"]
+    assert runs["simulated"]["full"]["add_auc"] == 91.0 and runs["inflation"]["full"]["add_auc"] == 42.0
+    assert report["generators"] == ["simulated", "inflation"]
+    assert "| inflation | full | 42.00 |" in (out / "generated_results.md").read_text()
