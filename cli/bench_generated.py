@@ -152,10 +152,11 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
     generators = args.generators or list(GENERATORS)
     variants = [v for v in (args.variants or ["full", "baseline"]) if v in ("full", "baseline")]
     store = TaskStore(out)
-    tasks, keys = generated_plan(specs, generators, variants, bench, cache, out)
-    # The report covers every generator's finished tasks in this folder: two commands, one per generator, then
-    # do not overwrite each other's rows.
-    _, report_keys = generated_plan(specs, list(GENERATORS), variants, bench, cache, out)
+    # One plan over every generator: this command runs its generators' tasks, and the report covers every
+    # generator's finished tasks in this folder (two commands, one per generator, keep each other's rows).
+    all_tasks, report_keys = generated_plan(specs, list(GENERATORS), variants, bench, cache, out)
+    keys = {k: key for k, key in report_keys.items() if k[1] in generators}
+    tasks = [t for t in all_tasks if t.kind != "generated" or t.key in keys.values()]
     print(f"bench: single-image start, {len(specs)} sequences x {len(generators)} generators ({', '.join(generators)}) "
           f"x {', '.join(variants)}; {len(tasks)} tasks; results -> {out}", flush=True)
     results: dict = {"bench": dataclasses.asdict(bench), "generators": generators, "variants": variants,
@@ -193,7 +194,8 @@ def run_generated(args, bench, specs, cache: Path, out: Path) -> int:
     finally:
         close()
     results.update(outcome_fields(outcome))
-    # this command's records, and whatever another command finished meanwhile
+    # this command's records (a remote worker's may not be in the local store), and whatever another command
+    # finished meanwhile
     write({**{k: r for k in report_keys.values() if (r := store.done(k)) is not None}, **outcome.records})
     print((out / "generated_results.md").read_text())
     return finish(outcome, f"bench --start generated ({results['total_s'] / 60:.1f} min)",
