@@ -139,10 +139,17 @@ def _imread(path: Path, flags: int) -> np.ndarray:
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB; grey, 16-bit or alpha images are converted as OpenCV's ``IMREAD_COLOR`` does."""
     import cv2
 
-    img = _imread(Path(path), cv2.IMREAD_COLOR)
-    return np.ascontiguousarray(img[:, :, ::-1])
+    path = Path(path)
+    # An 8-bit BGR PNG read as it is and swapped by cvtColor: 3.4 ms less a 640x480 frame than IMREAD_COLOR
+    # and a reversed-axis copy (docs/speed.md). Other files take IMREAD_COLOR (it also applies a JPEG's EXIF
+    # orientation, which IMREAD_UNCHANGED does not).
+    img = _imread(path, cv2.IMREAD_UNCHANGED) if path.suffix.lower() == ".png" else None
+    if img is None or not (img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8):
+        img = _imread(path, cv2.IMREAD_COLOR)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def write_rgb(path: str | Path, rgb: np.ndarray) -> None:

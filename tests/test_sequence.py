@@ -97,3 +97,22 @@ def test_missing_depth_named(tmp_path, rng):
     (tmp_path / "seq" / "depth" / "000002.png").unlink()
     with pytest.raises(sq.SequenceError, match=r"depth/000002\.png: missing"):
         sq.Sequence(tmp_path / "seq")
+
+
+def test_rgb_reader_converts_every_png_kind_to_8_bit_rgb(tmp_path, rng):
+    """8-bit RGB (the fast path), grey, RGBA and 16-bit PNGs all read as (H, W, 3) uint8 RGB."""
+    rgb = rng.integers(0, 256, (6, 7, 3), dtype=np.uint8)
+    grey = rng.integers(0, 256, (6, 7), dtype=np.uint8)
+    rgb16 = rng.integers(0, 65536, (6, 7, 3), dtype=np.uint16)
+    alpha = rng.integers(0, 256, (6, 7, 1), dtype=np.uint8)
+    cases = {  # what is written (channels in file order: OpenCV writes BGR) -> the RGB expected back
+        "rgb": (rgb[:, :, ::-1], rgb),
+        "grey": (grey, np.repeat(grey[:, :, None], 3, axis=2)),
+        "rgba": (np.concatenate([rgb[:, :, ::-1], alpha], axis=2), rgb),
+        "rgb16": (rgb16[:, :, ::-1], (rgb16 >> 8).astype(np.uint8)),
+    }
+    for name, (stored, expected) in cases.items():
+        cv2.imwrite(str(tmp_path / f"{name}.png"), np.ascontiguousarray(stored))
+        got = sq.read_rgb(tmp_path / f"{name}.png")
+        assert got.dtype == np.uint8 and got.shape == (6, 7, 3) and got.flags["C_CONTIGUOUS"], name
+        np.testing.assert_array_equal(got, expected, err_msg=name)
