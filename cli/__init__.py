@@ -44,7 +44,14 @@ def _available() -> dict[str, tuple[str, str]]:
     }
 
 
-def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
+def build_parser(only: str | None = None) -> tuple[argparse.ArgumentParser, dict[str, object]]:
+    """The parser and the subcommand modules it uses.
+
+    ``only``: give only this subcommand its arguments (the others are listed with their help line, which
+    is all ``uapose --help`` and a mistyped command need). Importing every module to add its arguments
+    cost about 0.5 s of each command's start-up (``synth`` alone pulls in trimesh; docs/speed.md).
+    None: every subcommand, as a test of the whole command line wants.
+    """
     parser = argparse.ArgumentParser(
         prog="uapose",
         description="UA-Pose: uncertainty-aware 6D pose estimation from partial references.",
@@ -52,11 +59,17 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules: dict[str, object] = {}
     for name, (module_name, help_) in _available().items():
-        module = importlib.import_module(f"{__name__}.{module_name}")
         p = sub.add_parser(name, help=help_, description=help_)
-        module.add_arguments(p)
-        modules[name] = module
+        if only is None or name == only:
+            module = importlib.import_module(f"{__name__}.{module_name}")
+            module.add_arguments(p)
+            modules[name] = module
     return parser, modules
+
+
+def _command_in(argv: list[str]) -> str:
+    """The subcommand named on the command line ("" when none is: the top-level help or an error)."""
+    return next((a for a in argv if not a.startswith("-")), "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     - Ctrl-C prints ``interrupted`` on stderr and returns 130 (``run`` first saves its RUN as interrupted);
     - anything else is a bug: its traceback is kept.
     """
-    parser, modules = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser, modules = build_parser(only=_command_in(argv))
     args = parser.parse_args(argv)
     # Ctrl-C (the add-on's Stop sends SIGINT) must raise KeyboardInterrupt so the RUN is saved as interrupted.
     # A process started in the background of a non-interactive shell inherits SIGINT ignored, and Python

@@ -4,6 +4,8 @@
   arrays -> Python numbers and lists, paths -> strings).
 - :func:`atomic_write_text` / :func:`atomic_write_json`: write to a temporary file beside the target
   and rename it over the target, so a reader (or an interruption) never sees half a file.
+- :func:`cache_root` and :func:`cached_array`: the user cache (``$XDG_CACHE_HOME/uapose``) and small arrays
+  kept there once computed.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import json
 import math
 import os
 from pathlib import Path
+
+from typing import Callable
 
 import numpy as np
 
@@ -49,3 +53,31 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 def atomic_write_json(path: str | Path, obj, indent: int | None = 1) -> Path:
     """:func:`atomic_write_text` of ``json.dumps(json_safe(obj))``."""
     return atomic_write_text(path, json.dumps(json_safe(obj), indent=indent))
+
+
+def cache_root() -> Path:
+    """``$XDG_CACHE_HOME/uapose`` (default ``~/.cache/uapose``)."""
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "uapose"
+
+
+def cached_array(name: str, make: Callable[[], np.ndarray]) -> np.ndarray:
+    """``make()``, kept as ``cache_root()/arrays/NAME.npy`` after the first call in any process.
+
+    For small pure functions of their name whose library import costs more than the result (an icosphere
+    from trimesh: 0.7 s of a command's start-up; docs/speed.md). An unwritable or damaged cache is
+    recomputed, never an error.
+    """
+    path = cache_root() / "arrays" / f"{name}.npy"
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError):
+        pass
+    value = np.asarray(make())
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npy")
+        np.save(tmp, value, allow_pickle=False)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return value

@@ -8,6 +8,7 @@ which trimesh and Blender both read.
 from __future__ import annotations
 
 import itertools
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,10 +112,23 @@ class ObjectMesh:
         return m
 
     def save_ply(self, path: str | Path) -> Path:
-        """Write a binary PLY with colours and the ``uncertainty`` vertex property."""
+        """Write a binary PLY with colours and the ``uncertainty`` vertex property (the layout of ``_PLY_VERTEX``)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.to_trimesh().export(path)
+        vertex = np.empty(len(self.vertices), _PLY_VERTEX)
+        for k, axis in enumerate("xyz"):
+            vertex[axis] = self.vertices[:, k]
+        for k, channel in enumerate(("red", "green", "blue")):
+            vertex[channel] = self.colors[:, k]
+        vertex["alpha"] = 255
+        vertex["uncertainty"] = self.uncertainty
+        face = np.empty(len(self.faces), _PLY_FACE)
+        face["n"] = 3
+        face["vertex_indices"] = self.faces
+        with open(path, "wb") as f:
+            f.write(_ply_header(len(vertex), len(face)))
+            f.write(vertex.tobytes())
+            f.write(face.tobytes())
         return path
 
     @classmethod
@@ -126,6 +140,50 @@ class ObjectMesh:
         if colors is None:  # vertex or face colours, or a texture that is not a plain RGB image (trimesh samples it)
             colors = _visual_colors(visual.to_color() if texture else visual, mesh.faces, len(mesh.vertices))
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors, uncertainty)
+
+
+# The one PLY layout this project writes (trimesh's export of ``to_trimesh()``, which Blender and the add-on read):
+# binary little-endian, float x y z, uchar red green blue alpha, float uncertainty; faces as uchar-counted int
+# triangles. Written and read here with numpy: importing trimesh for it cost 0.7 s of every run (docs/speed.md).
+_PLY_VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+                        ("alpha", "u1"), ("uncertainty", "<f4")])
+_PLY_FACE = np.dtype([("n", "u1"), ("vertex_indices", "<i4", (3,))])
+_PLY_TYPES = {"<f4": "float", "u1": "uchar"}
+
+
+def _ply_header(n_vertices: int, n_faces: int) -> bytes:
+    lines = ["ply", "format binary_little_endian 1.0", "comment written by uapose (core/mesh.py)",
+             f"element vertex {n_vertices}"]
+    lines += [f"property {_PLY_TYPES[_PLY_VERTEX[name].str.replace('|', '')]} {name}" for name in _PLY_VERTEX.names]
+    lines += [f"element face {n_faces}", "property list uchar int vertex_indices", "end_header"]
+    return ("\n".join(lines) + "\n").encode("ascii")
+
+
+def _read_own_ply(path: Path) -> "ObjectMesh | None":
+    """The mesh of a PLY in this project's layout (see ``_PLY_VERTEX``); None for any other file (trimesh reads it)."""
+    with open(path, "rb") as f:
+        head = f.read(1024)
+        end = head.find(b"end_header\n")
+        if not head.startswith(b"ply\n") or end < 0:
+            return None
+        lines = [ln for ln in head[:end].decode("ascii", "replace").split("\n") if ln and not ln.startswith("comment")]
+        counts = [ln.split()[2] for ln in lines if ln.startswith("element ")]
+        if len(counts) != 2 or not all(c.isdigit() for c in counts):
+            return None
+        nv, nf = int(counts[0]), int(counts[1])
+        expected = [ln for ln in _ply_header(nv, nf).decode("ascii").split("\n") if ln and not ln.startswith("comment")]
+        if lines + ["end_header"] != expected:
+            return None
+        f.seek(end + len(b"end_header\n"))
+        body = f.read()
+    if len(body) != nv * _PLY_VERTEX.itemsize + nf * _PLY_FACE.itemsize:
+        return None
+    vertex = np.frombuffer(body, _PLY_VERTEX, count=nv)
+    face = np.frombuffer(body, _PLY_FACE, count=nf, offset=nv * _PLY_VERTEX.itemsize)
+    if nf and not np.all(face["n"] == 3):
+        return None
+    return ObjectMesh(np.stack([vertex["x"], vertex["y"], vertex["z"]], 1), face["vertex_indices"],
+                      np.stack([vertex["red"], vertex["green"], vertex["blue"]], 1), vertex["uncertainty"])
 
 
 def _visual_colors(visual, faces: np.ndarray, n_vertices: int) -> np.ndarray | None:
@@ -196,14 +254,85 @@ def load_mesh(path: str | Path) -> ObjectMesh:
 
     A PLY written by :meth:`ObjectMesh.save_ply` keeps its ``uncertainty``; any other file is
     taken as fully seen. Textured meshes get per-vertex colours sampled from their texture.
-    """
-    import trimesh
 
+    Our own PLYs are read with numpy; other files with trimesh, and what trimesh made of them is kept in
+    the user cache (:func:`mesh_cache_file`), so the next process reads that instead (loading the textured
+    YCB scan: 0.93 s cold, trimesh's import included, against a few milliseconds; docs/speed.md).
+    """
     from .errors import UserError
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
+    cached = mesh_cache_file(path)
+    for candidate in ([path] if path.suffix.lower() == ".ply" else []) + ([cached] if cached is not None else []):
+        try:
+            mesh = _read_own_ply(candidate)
+        except ValueError as e:  # our layout with bad content (face indices out of range)
+            if candidate == path:
+                raise UserError(f"{path}: cannot read a triangle mesh ({e})") from None
+            mesh = None  # a damaged cache entry: read the file again
+        except OSError:
+            mesh = None
+        if mesh is not None:
+            if len(mesh.faces) == 0:
+                raise UserError(f"{path}: no triangle mesh in the file")
+            return mesh
+    mesh = _load_with_trimesh(path)
+    if cached is not None:
+        try:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_name(f"{cached.stem}.{os.getpid()}.tmp")
+            mesh.save_ply(tmp)
+            os.replace(tmp, cached)
+            _trim_cache(cached.parent)
+        except OSError:
+            pass  # a read-only or full cache costs speed, not the run
+    return mesh
+
+
+MESH_CACHE_ENV = "UAPOSE_MESH_CACHE"
+"""Set to 0 to read every mesh file afresh (no user cache)."""
+MESH_CACHE_MAX = 32
+"""Meshes kept in the cache (the oldest written go first)."""
+_COMPANIONS = frozenset((".mtl", ".png", ".jpg", ".jpeg", ".tga", ".bmp", ".tif", ".tiff", ".webp", ".bin", ".gltf"))
+
+
+def mesh_cache_file(path: str | Path) -> Path | None:
+    """Where the cache keeps what a mesh file loads as: a key over the file and every possible material or texture
+    file beside it (path, size, modification time), so editing any of them makes a new entry. None when off."""
+    if os.environ.get(MESH_CACHE_ENV, "1") == "0":
+        return None
+    import hashlib
+
+    from .io_utils import cache_root
+
+    path = Path(path).resolve()
+    try:
+        st = path.stat()
+        items = [(str(path), st.st_size, st.st_mtime_ns)]
+        with os.scandir(path.parent) as it:
+            for e in it:
+                if e.is_file() and os.path.splitext(e.name)[1].lower() in _COMPANIONS:
+                    es = e.stat()
+                    items.append((e.name, es.st_size, es.st_mtime_ns))
+    except OSError:
+        return None
+    key = hashlib.blake2b(repr(sorted(items)).encode(), digest_size=10).hexdigest()
+    return cache_root() / "meshes" / f"{path.stem}-{key}.ply"
+
+
+def _trim_cache(folder: Path) -> None:
+    entries = sorted(folder.glob("*.ply"), key=lambda p: p.stat().st_mtime)
+    for old in entries[:-MESH_CACHE_MAX]:
+        old.unlink(missing_ok=True)
+
+
+def _load_with_trimesh(path: Path) -> ObjectMesh:
+    import trimesh
+
+    from .errors import UserError
+
     try:
         loaded = _load_single(trimesh, path)
     except (ValueError, KeyError, IndexError, AttributeError, TypeError, OSError) as e:

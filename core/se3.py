@@ -160,10 +160,18 @@ def look_at_rotation(viewpoints: np.ndarray, up: np.ndarray | None = None) -> np
 
 
 def icosphere_vertices(subdivisions: int) -> np.ndarray:
-    """Unit vertices of an icosphere: 12, 42, 162, 642 ... for 0, 1, 2, 3 subdivisions."""
-    import trimesh
+    """Unit vertices of an icosphere: 12, 42, 162, 642 ... for 0, 1, 2, 3 subdivisions (trimesh's, in its order).
 
-    return np.asarray(trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0).vertices)
+    Kept in the user cache after the first call: importing trimesh cost 0.7 s of every registration.
+    """
+    from .io_utils import cached_array
+
+    def make() -> np.ndarray:
+        import trimesh
+
+        return np.asarray(trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0).vertices, np.float64)
+
+    return cached_array(f"icosphere_{int(subdivisions)}", make)
 
 
 def icosphere_viewpoints(n: int = 42) -> np.ndarray:

@@ -8,17 +8,12 @@ YCB-Video's models): :func:`cached_model` writes the moved copy once, under the 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import UserError
-
-
-def cache_root() -> Path:
-    """``$XDG_CACHE_HOME/uapose`` (default ``~/.cache/uapose``)."""
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "uapose"
+from ..io_utils import cache_root
 
 
 def cached_model(src: str | Path, transform: np.ndarray, cache_name: str, out: str | Path | None = None,

@@ -1,0 +1,103 @@
+"""Mesh files: our PLY layout against trimesh's reader and writer, and the user cache of loaded meshes."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from uapose.core import mesh as M
+from uapose.core.errors import UserError
+from uapose.core.io_utils import cached_array
+
+
+@pytest.fixture(autouse=True)
+def user_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv(M.MESH_CACHE_ENV, raising=False)
+
+
+def _mesh(rng) -> M.ObjectMesh:
+    box = trimesh.creation.box((0.1, 0.06, 0.04))
+    n = len(box.vertices)
+    return M.ObjectMesh(box.vertices, box.faces, rng.integers(0, 256, (n, 3), dtype=np.uint8),
+                        rng.uniform(0, 1, n).astype(np.float32))
+
+
+def _same(a: M.ObjectMesh, b: M.ObjectMesh) -> None:
+    for name in ("vertices", "faces", "colors", "uncertainty"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype, name
+        np.testing.assert_array_equal(x, y, err_msg=name)
+
+
+def test_saved_ply_reads_back_in_trimesh_and_trimesh_export_reads_in_ours(tmp_path, rng):
+    m = _mesh(rng)
+    m.save_ply(tmp_path / "ours.ply")
+    t = trimesh.load(tmp_path / "ours.ply", process=False)
+    np.testing.assert_array_equal(np.asarray(t.vertices, np.float32), m.vertices)
+    np.testing.assert_array_equal(t.faces, m.faces)
+    np.testing.assert_array_equal(np.asarray(t.visual.vertex_colors)[:, :3], m.colors)
+    np.testing.assert_array_equal(t.metadata["_ply_raw"]["vertex"]["data"]["uncertainty"], m.uncertainty)
+    m.to_trimesh().export(tmp_path / "trimesh.ply")  # what save_ply wrote before it had its own writer
+    _same(M.load_mesh(tmp_path / "trimesh.ply"), m)
+    _same(M.load_mesh(tmp_path / "ours.ply"), m)
+
+
+def test_bad_own_ply_names_the_file(tmp_path, rng):
+    m = _mesh(rng)
+    m.save_ply(tmp_path / "bad.ply")
+    data = bytearray((tmp_path / "bad.ply").read_bytes())
+    data[-4:] = np.int32(10**6).tobytes()  # the last face points past the vertices
+    (tmp_path / "bad.ply").write_bytes(bytes(data))
+    with pytest.raises(UserError, match="bad.ply"):
+        M.load_mesh(tmp_path / "bad.ply")
+    M.ObjectMesh(m.vertices, np.zeros((0, 3), np.int32)).save_ply(tmp_path / "empty.ply")
+    with pytest.raises(UserError, match="empty.ply: no triangle mesh"):
+        M.load_mesh(tmp_path / "empty.ply")
+
+
+def test_a_loaded_mesh_comes_from_the_cache_until_a_file_beside_it_changes(tmp_path, rng, monkeypatch):
+    src = tmp_path / "model"
+    src.mkdir()
+    _mesh(rng).to_trimesh().export(src / "box.glb")
+    (src / "texture.png").write_bytes(b"stand-in")
+    first = M.load_mesh(src / "box.glb")
+    assert M.mesh_cache_file(src / "box.glb").is_file()
+    calls = []
+    real = M._load_with_trimesh
+    monkeypatch.setattr(M, "_load_with_trimesh", lambda p: calls.append(p) or real(p))
+    _same(M.load_mesh(src / "box.glb"), first)
+    assert calls == []  # read from the cache
+    (src / "texture.png").write_bytes(b"another texture")  # a material or texture beside it changed
+    _same(M.load_mesh(src / "box.glb"), first)
+    assert len(calls) == 1
+    monkeypatch.setenv(M.MESH_CACHE_ENV, "0")
+    assert M.mesh_cache_file(src / "box.glb") is None
+    M.load_mesh(src / "box.glb")
+    assert len(calls) == 2
+    monkeypatch.delenv(M.MESH_CACHE_ENV)
+    M.mesh_cache_file(src / "box.glb").write_bytes(b"ply\ndamaged")  # a damaged entry is read afresh
+    _same(M.load_mesh(src / "box.glb"), first)
+    assert len(calls) == 3
+
+
+def test_cached_array_computes_once_and_recovers_from_a_damaged_file(tmp_path):
+    calls = []
+
+    def make():
+        calls.append(1)
+        return np.arange(6.0).reshape(2, 3)
+
+    a, b = cached_array("thing", make), cached_array("thing", make)
+    np.testing.assert_array_equal(a, b)
+    assert len(calls) == 1
+    (tmp_path / "cache" / "uapose" / "arrays" / "thing.npy").write_bytes(b"junk")
+    np.testing.assert_array_equal(cached_array("thing", make), a)
+    assert len(calls) == 2
+
+
+def test_icosphere_viewpoints_are_trimeshs_in_its_order_from_the_cache_too():
+    from uapose.core.se3 import icosphere_vertices
+
+    expected = trimesh.creation.icosphere(subdivisions=1, radius=1.0).vertices
+    np.testing.assert_array_equal(icosphere_vertices(1), expected)  # computed
+    np.testing.assert_array_equal(icosphere_vertices(1), expected)  # read back
