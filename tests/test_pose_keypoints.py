@@ -113,3 +113,18 @@ def test_tracking_from_a_pose_turned_about_the_axis_is_brought_back_by_the_keypo
     # and a pose that is already right is left alone
     again = est.track(test, test.pose)
     assert not again.anchored and angle(again.pose, test.pose) < 1.0
+
+
+def test_ransac_triples_are_distinct_and_uniform_over_ordered_triples():
+    from uapose.core.pose.keypoints import distinct_triples
+
+    T = distinct_triples(5, 120_000, np.random.default_rng(3))
+    assert T.shape == (120_000, 3) and T.min() >= 0 and T.max() <= 4
+    assert np.all((T[:, 0] != T[:, 1]) & (T[:, 1] != T[:, 2]) & (T[:, 0] != T[:, 2]))
+    counts = np.bincount(T[:, 0] * 25 + T[:, 1] * 5 + T[:, 2], minlength=125)
+    seen = counts[counts > 0]
+    assert len(seen) == 5 * 4 * 3  # every ordered triple of distinct indices occurs ...
+    expected = 120_000 / 60
+    assert np.abs(seen - expected).max() < 5 * np.sqrt(expected)  # ... equally often (binomial, 5 sigma)
+    with pytest.raises(ValueError, match="n >= 3"):
+        distinct_triples(2, 4, np.random.default_rng(0))
