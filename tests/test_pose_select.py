@@ -188,8 +188,9 @@ def test_an_unseen_view_does_not_relocalize(scene):
         r = est.track(frame, r.pose)
 
 
-def test_pruned_registration_still_finds_the_pose(scene):
+@pytest.mark.parametrize("keep", [0, 16])  # the paper's protocol (all 504 refined 5 times), harder pruning than the default 64
+def test_pruned_registration_still_finds_the_pose(scene, keep):
     mesh, frame, T = scene
-    res = PoseEstimator(mesh, PoseSettings(prune_keep=16, prune_after=2)).register(frame)
+    res = PoseEstimator(mesh, PoseSettings(prune_keep=keep, prune_after=2)).register(frame)
     assert res.ok and res.n_hypotheses == 504
     assert np.degrees(geodesic_angle(res.pose, T)) < 2.0 and np.linalg.norm(res.pose[:3, 3] - T[:3, 3]) < 0.003

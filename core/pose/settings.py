@@ -2,7 +2,9 @@
 
 One flat dataclass so that ``cli/_settings.py`` turns every field into a ``--flag`` with its
 help. The paper's protocol is the default: 42 x 12 = 504 hypotheses, 5 refinement iterations on
-the first frame and 2 on later frames, T_u = T_s = 0.5, every hypothesis refined fully (no pruning).
+the first frame and 2 on later frames, T_u = T_s = 0.5; except that after 2 iterations only the 64
+best-scoring hypotheses are refined further (``prune_keep``; 0 refines all 504 five times, as the paper):
+the same registrations at half the time (docs/pose.md).
 """
 
 from __future__ import annotations
@@ -101,10 +103,10 @@ class PoseSettings:
     t_u: float = field(default=0.5, metadata={"help": "T_u: drop a hypothesis whose uncertainty rate exceeds this"})
     t_s: float = field(default=0.5, metadata={"help": "T_s: drop a hypothesis whose seen IoU is below this"})
 
-    # ---- optional speed-ups that change the paper's protocol (off by default)
-    prune_keep: int = field(default=0, metadata={
-        "help": "0 = refine all hypotheses for every iteration (paper); K > 0 = after --prune-after iterations keep only the K best-scoring"})
-    prune_after: int = field(default=2, metadata={"help": "iterations before pruning (only with --prune-keep > 0)"})
+    # ---- pruning of the first-frame hypotheses (ours; docs/pose.md: the same registrations in half the time)
+    prune_keep: int = field(default=64, metadata={
+        "help": "after --prune-after iterations refine only the K best-scoring hypotheses further (0 = all, the paper)"})
+    prune_after: int = field(default=2, metadata={"help": "iterations of every hypothesis before pruning (with --prune-keep > 0)"})
 
     # ---- frames
     min_valid_pixels: int = field(default=30, metadata={"help": "a frame needs this many mask pixels with valid depth"})
