@@ -10,8 +10,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import signal
 import sys
+
+# One OpenBLAS thread for numpy (set before numpy loads it; an explicit setting wins; worker processes inherit it).
+# Our numpy linear algebra is on 3x3 to 6x6 matrices and thin batches, beside numba's and OpenCV's own threads on
+# few cores: with a second BLAS thread, np.linalg.inv of a 4x4 took 3.8 ms instead of 3.8 us on this 2-core
+# machine under load, and a tracked frame with tracked masks 43 against 36 ms (docs/speed.md).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # subcommand -> (module in this package, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
