@@ -82,6 +82,18 @@ def _content_key(mesh) -> bytes:
     return h.digest()
 
 
+def _weld(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((V,) welded id of every vertex, (W,) one vertex index per welded id): vertices that share a position
+    (to 1e-9 of the mesh's extent) get one id. One sort of the rows as bytes: ``np.unique(axis=0)``, twice per
+    mesh, was half of preparing a rebuilt model (docs/speed.md)."""
+    v = np.asarray(vertices, np.float64)
+    scale = max(float(np.abs(v).max()), 1e-12) if v.size else 1.0
+    q = np.ascontiguousarray(np.round(v / (scale * 1e-9)).astype(np.int64))
+    keys = q.view(np.dtype((np.void, q.dtype.itemsize * q.shape[1]))).reshape(-1)
+    _, first, weld = np.unique(keys, return_index=True, return_inverse=True)
+    return weld.reshape(-1), first
+
+
 def closed_orientation(vertices: np.ndarray, faces: np.ndarray) -> int:
     """+1 / -1 when the surface is closed and consistently oriented outward / inward, else 0.
 
@@ -96,10 +108,7 @@ def closed_orientation(vertices: np.ndarray, faces: np.ndarray) -> int:
     if len(faces) == 0:
         return 0
     v = np.asarray(vertices, np.float64)
-    scale = max(float(np.abs(v).max()), 1e-12)
-    q = np.round(v / (scale * 1e-9)).astype(np.int64)
-    _, weld = np.unique(q, axis=0, return_inverse=True)
-    weld = weld.reshape(-1)
+    weld, first = _weld(v)
     f = weld[np.asarray(faces, np.int64)]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
     if len(f) == 0:
@@ -111,7 +120,7 @@ def closed_orientation(vertices: np.ndarray, faces: np.ndarray) -> int:
     rev = np.sort(b * n + a)
     if not np.array_equal(fwd, rev):
         return 0
-    p = v[np.unique(q, axis=0, return_index=True)[1]][f]  # welded positions (F, 3, 3)
+    p = v[first][f]  # welded positions (F, 3, 3)
     volume = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
     if abs(volume) < 1e-18:
         return 0
@@ -121,10 +130,7 @@ def closed_orientation(vertices: np.ndarray, faces: np.ndarray) -> int:
 def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) area-weighted unit vertex normals (positions welded so seams stay smooth)."""
     v = np.asarray(vertices, np.float64)
-    scale = max(float(np.abs(v).max()), 1e-12)
-    q = np.round(v / (scale * 1e-9)).astype(np.int64)
-    _, weld = np.unique(q, axis=0, return_inverse=True)
-    weld = weld.reshape(-1)
+    weld = _weld(v)[0]
     tri = v[faces]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
     acc = np.zeros((int(weld.max()) + 1, 3))
