@@ -63,6 +63,21 @@ def _single_thread_cv2():
         cv2.setNumThreads(threads)
 
 
+def _gradient(img: np.ndarray) -> np.ndarray:
+    """(2, h, w) float32 gradient (d/dx, d/dy) of an (h, w) float32 image: Sobel with ksize 3 over 8.
+
+    Sobel writes into the result's two planes (no stacked copy: 0.25 -> 0.17 ms at 200 x 300); its own
+    ``scale=`` is not used, as that path rounds some pixels differently.
+    """
+    import cv2
+
+    grad = np.empty((2,) + img.shape, np.float32)
+    cv2.Sobel(img, cv2.CV_32F, 1, 0, dst=grad[0], ksize=3)
+    cv2.Sobel(img, cv2.CV_32F, 0, 1, dst=grad[1], ksize=3)
+    grad *= 0.125  # Sobel with ksize 3 is 8x the central-difference gradient per pixel
+    return grad
+
+
 @dataclass
 class Observation:
     """A frame (duck-types ``core.sequence.Frame``) plus the maps of the render-and-compare terms."""
@@ -119,10 +134,7 @@ class Observation:
             ch = self._photo[(dkey, None)]
             with _single_thread_cv2():
                 smooth = cv2.GaussianBlur(ch, (0, 0), blur) if blur > 0 else ch
-                # Sobel with ksize 3 is 8x the central-difference gradient per pixel.
-                grad = np.stack([cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3),
-                                 cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)])
-            grad *= 0.125
+                grad = _gradient(smooth)
             self._photo[key] = (ch, grad)
         return self._photo[key]
 
@@ -219,8 +231,7 @@ def _prepare(frame, photo_blur: float, roi_margin: float) -> Observation:
     inside = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_5)
     # Boundary halfway between the last mask pixel and the first background pixel.
     sdf = np.where(m8 > 0, 0.5 - inside, outside - 0.5).astype(np.float32)
-    sgrad = np.stack([cv2.Sobel(sdf, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(sdf, cv2.CV_32F, 0, 1, ksize=3)])
-    sgrad *= 0.125
+    sgrad = _gradient(sdf)
     return Observation(
         rgb=rgb, depth=depth, K=K, mask=mask, valid=mask & (depth > 0), sdf=sdf, sdf_grad=sgrad,
         mask_area=int(np.count_nonzero(mask)), roi=(y0, y1, x0, x1), photo_blur=float(photo_blur),
