@@ -257,7 +257,7 @@ def load_mesh(path: str | Path) -> ObjectMesh:
 
     Our own PLYs are read with numpy; other files with trimesh, and what trimesh made of them is kept in
     the user cache (:func:`mesh_cache_file`), so the next process reads that instead (loading the textured
-    YCB scan: 0.93 s cold, trimesh's import included, against a few milliseconds; docs/speed.md).
+    YCB scan: 0.93-1.22 s, trimesh's import included, against 9-15 ms; docs/speed.md).
     """
     from .errors import UserError
 
