@@ -5,7 +5,7 @@
 - :func:`atomic_write_text` / :func:`atomic_write_json`: write to a temporary file beside the target
   and rename it over the target, so a reader (or an interruption) never sees half a file.
 - :func:`cache_root` and :func:`cached_array`: the user cache (``$XDG_CACHE_HOME/uapose``) and small arrays
-  kept there once computed.
+  kept there once computed; :func:`replace_atomically` writes such cache entries.
 """
 
 from __future__ import annotations
@@ -74,10 +74,18 @@ def cached_array(name: str, make: Callable[[], np.ndarray]) -> np.ndarray:
         pass
     value = np.asarray(make())
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npy")
-        np.save(tmp, value, allow_pickle=False)
-        os.replace(tmp, path)
+        replace_atomically(path, lambda tmp: np.save(tmp, value, allow_pickle=False))
     except OSError:
         pass
     return value
+
+
+def replace_atomically(path: str | Path, write: Callable[[Path], object]) -> Path:
+    """``write(tmp)`` to a file beside ``path`` named for this process, then rename it over ``path``: readers,
+    and other processes filling the same cache entry, see the old file or the new one, never a part."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    write(tmp)
+    os.replace(tmp, path)
+    return path

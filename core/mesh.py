@@ -264,27 +264,31 @@ def load_mesh(path: str | Path) -> ObjectMesh:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
-    cached = mesh_cache_file(path)
-    for candidate in ([path] if path.suffix.lower() == ".ply" else []) + ([cached] if cached is not None else []):
+    if path.suffix.lower() == ".ply":
         try:
-            mesh = _read_own_ply(candidate)
+            mesh = _read_own_ply(path)
         except ValueError as e:  # our layout with bad content (face indices out of range)
-            if candidate == path:
-                raise UserError(f"{path}: cannot read a triangle mesh ({e})") from None
-            mesh = None  # a damaged cache entry: read the file again
+            raise UserError(f"{path}: cannot read a triangle mesh ({e})") from None
         except OSError:
-            mesh = None
+            mesh = None  # trimesh tries and names the problem
         if mesh is not None:
             if len(mesh.faces) == 0:
                 raise UserError(f"{path}: no triangle mesh in the file")
             return mesh
+    cached = mesh_cache_file(path)  # only for files that are not ours: it scans the folder for companions
+    if cached is not None:
+        try:
+            mesh = _read_own_ply(cached)
+        except (OSError, ValueError):  # missing, or a damaged entry: read the file again
+            mesh = None
+        if mesh is not None and len(mesh.faces):
+            return mesh
     mesh = _load_with_trimesh(path)
     if cached is not None:
         try:
-            cached.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cached.with_name(f"{cached.stem}.{os.getpid()}.tmp")
-            mesh.save_ply(tmp)
-            os.replace(tmp, cached)
+            from .io_utils import replace_atomically
+
+            replace_atomically(cached, mesh.save_ply)
             _trim_cache(cached.parent)
         except OSError:
             pass  # a read-only or full cache costs speed, not the run
@@ -323,7 +327,8 @@ def mesh_cache_file(path: str | Path) -> Path | None:
 
 
 def _trim_cache(folder: Path) -> None:
-    entries = sorted(folder.glob("*.ply"), key=lambda p: p.stat().st_mtime)
+    # another process's entry being written (replace_atomically's temporary file) is not an entry yet
+    entries = sorted((p for p in folder.glob("*.ply") if ".tmp." not in p.name), key=lambda p: p.stat().st_mtime)
     for old in entries[:-MESH_CACHE_MAX]:
         old.unlink(missing_ok=True)
 
