@@ -269,7 +269,8 @@ def truncate_frames_csv(path: str | Path, keep_below: int) -> int:
 class FramesCsvWriter:
     """Appends one row per frame and flushes, so a crash keeps every finished frame.
 
-    ``append=True`` continues an existing file with the same columns (a resumed run).
+    ``append=True`` continues an existing file (a resumed run); one written with other columns (by an
+    older version) is first rewritten with these, its rows' missing columns left empty.
     """
 
     def __init__(self, path: str | Path, columns: tuple[str, ...] = FRAME_COLUMNS, append: bool = False) -> None:
@@ -277,11 +278,29 @@ class FramesCsvWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = columns
         resume = append and self.path.is_file() and self.path.stat().st_size > 0
+        if resume:
+            self._match_columns()
         self._file = self.path.open("a" if resume else "w", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=list(columns))
         if not resume:
             self._writer.writeheader()
         self._file.flush()
+
+    def _match_columns(self) -> None:
+        with self.path.open(newline="") as f:
+            header = next(csv.reader(f), None)
+            f.seek(0)
+            rows = list(csv.DictReader(f))
+        if header == list(self.columns):
+            return
+        from .io_utils import atomic_write_text
+        import io
+
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(self.columns))
+        w.writeheader()
+        w.writerows({k: r.get(k) or "" for k in self.columns} for r in rows)
+        atomic_write_text(self.path, buf.getvalue())
 
     def write(self, **row) -> None:
         self._writer.writerow({k: row.get(k, "") for k in self.columns})

@@ -353,6 +353,24 @@ def test_keypoint_views_are_the_references_then_the_pool(tmp_path):
     assert [v[0] for v in ScriptedEstimator.instances[-1].keypoint_views] == ["000000", "000001"]
 
 
+def test_relocalized_and_anchored_frames_are_in_frames_csv_and_the_summary(tmp_path, monkeypatch):
+    """What the pose engine says of a frame (a fresh registration or keypoint matches replaced the tracked pose)
+    reaches its frames.csv row and the summary's frame lists."""
+    scripted = ScriptedEstimator._result
+
+    def flagged(self, frame):
+        r = scripted(self, frame)
+        r.relocalized, r.anchored = int(frame.name) in (4, 9), int(frame.name) == 6
+        return r
+
+    monkeypatch.setattr(ScriptedEstimator, "_result", flagged)
+    runner, _ = _runner(tmp_path, DEGS, IOUS, OnlineSettings())
+    s = runner.run(progress=False)
+    rows = _rows(tmp_path / "run")
+    assert [int(r["frame"]) for r in rows if r["relocalized"] == "1"] == [4, 9] == s["relocalized_frames"]
+    assert [int(r["frame"]) for r in rows if r["anchored"] == "1"] == [6] == s["anchored_frames"]
+
+
 def test_ablation_flags(tmp_path):
     n_rebuild, pools = {}, {}
     for v in ("full", "baseline", "no_completion", "complete_every_insert", "no_pool_filter"):

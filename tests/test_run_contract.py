@@ -462,3 +462,23 @@ def test_refs_start_with_test_depth_in_another_unit(ws):
         runner.run(progress=False)
     s = json.loads((ws["tmp"] / "run" / "summary.json").read_text())
     assert s["status"] == "failed" and "UnitsError" in s["error"]
+
+
+def test_resumed_frames_csv_from_an_older_version_gets_the_new_columns(tmp_path):
+    """A run resumed by a version that writes more columns rewrites the old rows under the new header
+    (their new columns empty) instead of appending rows that no longer line up with it."""
+    import csv
+
+    from uapose.core.run_folder import FramesCsvWriter
+
+    path = tmp_path / "frames.csv"
+    path.write_text("frame,seen_iou\n0,0.9\n1,0.8\n")
+    with FramesCsvWriter(path, ("frame", "seen_iou", "relocalized"), append=True) as w:
+        w.write(frame=2, seen_iou=0.7, relocalized=1)
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["frame"], r["seen_iou"], r["relocalized"]) for r in rows] == [
+        ("0", "0.9", ""), ("1", "0.8", ""), ("2", "0.7", "1")]
+    with FramesCsvWriter(path, ("frame", "seen_iou", "relocalized"), append=True) as w:  # same columns: appended
+        w.write(frame=3, seen_iou=0.6, relocalized=0)
+    assert path.read_text().splitlines()[0] == "frame,seen_iou,relocalized" and len(path.read_text().splitlines()) == 5

@@ -47,15 +47,17 @@ from .sampling import geodesic_sample, uncertainty_aware_sample
 from .settings import OnlineSettings, RunSettings
 
 CSV_COLUMNS = FRAME_COLUMNS + ("name", "pose_ms", "rebuild_ms", "triggered", "pool_size", "model_version",
-                               "low_confidence", "status", "reason", "ambiguous", "mask_source", "anchored")
+                               "low_confidence", "status", "reason", "ambiguous", "mask_source", "anchored",
+                               "relocalized")
 """frames.csv: the RUN layout's columns first, then the loop's own (readers ignore extra columns).
 
 ``status``: ``ok``, ``low_confidence`` (the pose failed the uncertainty filters) or ``failed:<reason>``
 (``unreadable``, ``no_mask``, ``empty_mask``, ``full_mask``, ``no_depth``, ``pose_engine``); ``reason`` the detail.
 ``ambiguous`` (1/0): the frame could not tell the pose from a 180-degree flip (``core/pose/flips.py``); such a
 usable, confident frame has status ``ambiguous`` (SPEC section 9). ``anchored`` (1/0): keypoint matches to the posed
-views replaced the tracked pose (``core/pose/keypoints.py``). ``mask_source``: where the frame's mask came
-from (``given``, ``tracker``, ``prior``; ``+collapsed`` when the source's estimate collapsed and was replaced)."""
+views replaced the tracked pose (``core/pose/keypoints.py``). ``relocalized`` (1/0): after repeated failures on
+the seen surface the frame was registered afresh and that pose kept (``PoseEstimator._maybe_relocalize``).
+``mask_source``: where the frame's mask came from (``given``, ``tracker``, ``prior``; ``+collapsed`` when the source's estimate collapsed and was replaced)."""
 
 FULL_MASK_FRACTION = 0.95
 """A mask covering at least this fraction of the image is a failed segmentation, not an object."""
@@ -106,6 +108,8 @@ class FrameRecord:
     """Where the frame's object mask came from (``given``, ``tracker``, ``prior``, ``+collapsed``)."""
     anchored: bool = False
     """Keypoint matches replaced the tracked pose (``core/pose/keypoints.py``)."""
+    relocalized: bool = False
+    """A fresh registration replaced the tracked pose (``PoseEstimator._maybe_relocalize``)."""
 
     @classmethod
     def from_row(cls, row: dict, pose: np.ndarray) -> "FrameRecord":
@@ -125,7 +129,7 @@ class FrameRecord:
                    rebuilt=b("rebuilt"), model_version=int(f("model_version")) if f("model_version") == f("model_version") else 0,
                    ms=f("ms"), pose_ms=f("pose_ms"), rebuild_ms=f("rebuild_ms"), reason=str(row.get("reason", "") or ""),
                    ambiguous=b("ambiguous"), mask_source=str(row.get("mask_source", "given") or "given"),
-                   anchored=b("anchored"))
+                   anchored=b("anchored"), relocalized=b("relocalized"))
 
     def csv_row(self) -> dict:
         return {
@@ -136,6 +140,7 @@ class FrameRecord:
             "pool_size": self.pool_size, "model_version": self.model_version,
             "low_confidence": int(self.low_confidence), "status": self.status, "reason": self.reason,
             "ambiguous": int(self.ambiguous), "mask_source": self.mask_source, "anchored": int(self.anchored),
+            "relocalized": int(self.relocalized),
         }
 
 
@@ -751,6 +756,7 @@ class OnlineRunner:
         pose, score, iou, rate, low, status = _result_fields(result)
         ambiguous = bool(getattr(result, "ambiguous", False))
         anchored = bool(getattr(result, "anchored", False))
+        relocalized = bool(getattr(result, "relocalized", False))
         if i == 0 and s.start == "first_frame":
             pose = self.T0.copy()  # frame 0 defines the object frame
         pose_ms = (time.perf_counter() - tp) * 1000.0
@@ -801,7 +807,7 @@ class OnlineRunner:
                           pool_size=len(self.pool), triggered=triggered, rebuilt=applied,
                           model_version=self.model_version, ms=total_ms, pose_ms=pose_ms, rebuild_ms=rebuild_ms,
                           ambiguous=ambiguous, reason="" if frame_ok else status, mask_source=mask_source,
-                          anchored=anchored)
+                          anchored=anchored, relocalized=relocalized)
         return self._finish_frame(rec)
 
     def _finish_frame(self, rec: "FrameRecord") -> "FrameRecord":
@@ -1077,6 +1083,7 @@ class OnlineRunner:
             "n_ambiguous": sum(r.ambiguous for r in recs),
             "ambiguous_frames": [r.index for r in recs if r.ambiguous],
             "anchored_frames": [r.index for r in recs if r.anchored],
+            "relocalized_frames": [r.index for r in recs if r.relocalized],
             "rebuilds": [dataclasses.asdict(b) for b in self.builds],
             "pool": [e.index for e in self.pool.entries],
             "pool_replaced": self.pool.n_replaced,
