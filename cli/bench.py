@@ -221,6 +221,7 @@ def initial_model_path(seq_name: str, model_settings, cache: Path, start: str = 
 def initial_model(seq: Path, model_settings, cache: Path, start: str = "refs"):
     """The model a ``start`` run begins with, built once per sequence and cached as PLY."""
     from ..core.datasets import open_sequence
+    from ..core.io_utils import replace_atomically
     from ..core.mesh import load_mesh
     from ..core.online.loop import model_builder, start_views
     from ..core.online.settings import OnlineSettings
@@ -232,10 +233,7 @@ def initial_model(seq: Path, model_settings, cache: Path, start: str = "refs"):
     t = time.perf_counter()
     mesh = model_builder(model_settings)(views, None)
     secs = time.perf_counter() - t
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.ply")  # two processes building the same model never leave half a file
-    mesh.save_ply(tmp)
-    tmp.replace(path)
+    replace_atomically(path, mesh.save_ply)  # two processes building the same model never leave half a file
     return mesh, secs
 
 

@@ -95,9 +95,16 @@ def test_cached_array_computes_once_and_recovers_from_a_damaged_file(tmp_path):
     assert len(calls) == 2
 
 
-def test_icosphere_viewpoints_are_trimeshs_in_its_order_from_the_cache_too():
+def test_icosphere_viewpoints_are_trimeshs_in_its_order_from_the_cache_too(tmp_path, monkeypatch):
     from uapose.core.se3 import icosphere_vertices
 
     expected = trimesh.creation.icosphere(subdivisions=1, radius=1.0).vertices
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # an empty cache
     np.testing.assert_array_equal(icosphere_vertices(1), expected)  # computed
+    assert (tmp_path / "uapose" / "arrays" / "icosphere_1.npy").is_file()
+
+    def not_again(**kw):
+        raise AssertionError("computed again instead of read from the cache")
+
+    monkeypatch.setattr(trimesh.creation, "icosphere", not_again)
     np.testing.assert_array_equal(icosphere_vertices(1), expected)  # read back
