@@ -170,3 +170,28 @@ def test_flip_verdict_votes_and_what_they_decide(errs, affine, votes, a, b):
 def test_flip_verdict_abstains_on_too_few_pixels():
     v = FlipVerdict(10, 5.0, 50.0, 10, 5.0, 50.0)
     assert v.votes(30, 3.0) == (0, 0) and not v.prefers_a(30, 3.0) and not v.prefers_b(30, 3.0)
+
+
+def _lab_ab_closed_form(rgb: np.ndarray) -> np.ndarray:
+    """CIELAB a*b* of sRGB in [0, 255] by the CIE formulas (sRGB decoding, D65 white)."""
+    c = rgb.astype(np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    M = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]])
+    xyz = lin @ M.T / np.array([0.950456, 1.0, 1.088754])
+    d = 6.0 / 29.0
+    f = np.where(xyz > d**3, np.cbrt(xyz), xyz / (3 * d * d) + 4.0 / 29.0)
+    return np.stack([500.0 * (f[..., 0] - f[..., 1]), 200.0 * (f[..., 1] - f[..., 2])], axis=-1)
+
+
+def test_lab_chroma_matches_the_cie_formulas_and_the_table_warm_up_is_once_per_process():
+    from uapose.core.pose import flips
+
+    flips.warm_lab_tables()
+    first = flips._lab_tables
+    flips.warm_lab_tables()
+    assert flips._lab_tables is first  # one thread per process, not one per estimator
+    rgb = np.random.default_rng(0).integers(0, 256, size=(16, 16, 3)).astype(np.float32)
+    ab = flips._lab_ab(rgb, blur=0.0)
+    assert ab.shape == (16, 16, 2)
+    assert not first.is_alive()
+    np.testing.assert_allclose(ab, _lab_ab_closed_form(rgb), atol=0.5)

@@ -24,7 +24,7 @@ from ..mesh import ObjectMesh
 from ..raster import get_rasterizer
 from .hypotheses import first_frame_hypotheses
 from .observation import FRAME_OK, check_frame, prepare_observation
-from .flips import FlipTest, principal_flips
+from .flips import FlipTest, principal_flips, warm_lab_tables
 from .keypoints import KeypointViews
 from ..camera import crop_intrinsics_batch
 from .model_arrays import check_poses, model_arrays
@@ -118,6 +118,8 @@ class PoseEstimator:
         self.model = model
         self._history: list[np.ndarray] = []
         self._flip_test = FlipTest(self._rasterizer, size=128, margin=s.crop_margin, depth_tol=s.score_depth_tol)
+        if s.flip_test:
+            warm_lab_tables()
         self._since_flip_check = 0
         self._ambiguous = False
         self._low_run = 0

@@ -23,6 +23,7 @@ The flips are rotations by 180 degrees about the model's three principal axes th
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,10 +67,36 @@ def principal_flips(mesh: ObjectMesh) -> np.ndarray:
     return out
 
 
+_lab_tables: threading.Thread | None = None
+_lab_tables_lock = threading.Lock()
+
+
+def warm_lab_tables() -> None:
+    """Start building OpenCV's CIELAB tables in a background thread, once per process.
+
+    A process's first RGB -> Lab conversion builds them (about 90 ms here), and without this it
+    lands on registration's first flip check. ``cvtColor`` releases the GIL, so the thread builds
+    them on the other core meanwhile. The tables are the same either way, and :func:`_lab_ab`
+    waits for the thread, so they are never built by two threads at once.
+    """
+    global _lab_tables
+    with _lab_tables_lock:
+        if _lab_tables is None:
+            import cv2
+
+            def build() -> None:
+                cv2.cvtColor(np.zeros((1, 1, 3), np.uint8), cv2.COLOR_RGB2Lab)
+
+            _lab_tables = threading.Thread(target=build, name="uapose-lab-tables", daemon=True)
+            _lab_tables.start()
+
+
 def _lab_ab(rgb: np.ndarray, blur: float) -> np.ndarray:
     """(..., H, W, 2) CIELAB a*b* of float RGB in [0, 255] (blurred by ``blur`` pixels first)."""
     import cv2
 
+    if _lab_tables is not None:
+        _lab_tables.join()  # returns at once after the first time
     x = np.clip(rgb.astype(np.float32) / 255.0, 0.0, 1.0)
     if blur > 0:
         x = cv2.GaussianBlur(x, (0, 0), blur)
