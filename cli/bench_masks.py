@@ -4,7 +4,8 @@ Per sequence: mean / min IoU of frames 1..N-1 against the sequence's own masks (
 file are not scored), the number of collapses, median / p90 milliseconds per frame. The prior is the
 ground-truth pose's projection perturbed by ``--perturb-mm`` / ``--perturb-deg`` per frame (``--prior gt``,
 needs ``annotated_poses/`` and ``model/``), what a run's loop saw (``--prior run --prior-run RUN ...``: its start
-model at its previous pose) or none. See docs/masks.md.
+model where its loop predicted the object: the constant-velocity step from its two previous poses) or
+none. See docs/masks.md.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ class BenchMasksSettings:
     seq: list[str] = field(default_factory=list, metadata={"help": "sequence folders (SPEC layout or a dataset's, see --format)"})
     source: Literal["tracker", "prior"] = field(default="tracker", metadata={"help": "mask source: tracker (ImageMaskTracker) or prior (projection + depth)"})
     prior: Literal["gt", "run", "none"] = field(default="gt", metadata={"help": "prior passed to the source: gt = perturbed ground-truth projection, run = what a RUN's loop saw (--prior-run), none"})
-    prior_run: list[str] = field(default_factory=list, metadata={"help": "--prior run: one RUN folder per --seq (its start model at its previous frame's pose)"})
+    prior_run: list[str] = field(default_factory=list, metadata={"help": "--prior run: one RUN folder per --seq (its start model where its loop predicted the object)"})
     perturb_mm: float = field(default=5.0, metadata={"help": "translation error of the stand-in prior's pose (mm)"})
     perturb_deg: float = field(default=3.0, metadata={"help": "rotation error of the stand-in prior's pose (deg)"})
     prior_depth: bool = field(default=True, metadata={"help": "pass the prior's rendered depth too (occluders in front of the object)"})

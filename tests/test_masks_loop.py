@@ -79,3 +79,29 @@ def test_tracked_masks_follow_the_truth_and_keep_seen_iou_meaningful(first_mask_
         r = ras.render(mesh, f.K, np.stack([true_pose, wrong]), *f.depth.shape, maps=("uncertainty",))
         iou = seen_iou(r, np.stack([mask, mask]))
         assert iou[0] > 0.75 and iou[1] < 0.6 and iou[0] - iou[1] > 0.2
+
+
+def test_the_mask_prior_is_rendered_where_the_object_is_predicted_to_be(first_mask_only, tmp_path, monkeypatch):
+    """Frames turn 8 degrees each at a constant rate: the prior's pose (the tracker's constant-velocity
+    start) is nearer the frame's true pose than the previous frame's true pose is."""
+    import uapose.core.masks as masks
+    from uapose.core.se3 import geodesic_angle
+    from uapose.core.sequence import Sequence
+
+    root, _, _ = first_mask_only
+    used = []
+    real = masks.render_prior
+
+    def spy(mesh, K, pose, *args, **kwargs):
+        used.append(np.array(pose, dtype=np.float64))
+        return real(mesh, K, pose, *args, **kwargs)
+
+    monkeypatch.setattr(masks, "render_prior", spy)
+    model, pose = _fast_settings()
+    OnlineRunner(root, tmp_path / "run", OnlineSettings(masks="track", no_completion=True), pose, model).run(progress=False)
+    gt = Sequence(root).gt_poses()
+    assert len(used) == len(gt) - 1  # one prior per tracked frame
+    deg = lambda a, b: float(np.degrees(geodesic_angle(a[None, :3, :3], b[None, :3, :3]))[0])
+    # From frame 3 on the last two poses give a velocity (frame 1's start is frame 0's pose, alone).
+    for i in range(3, len(gt)):
+        assert deg(used[i - 1], gt[i]) < 0.5 * deg(gt[i - 1], gt[i]), i

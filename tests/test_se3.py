@@ -89,3 +89,27 @@ def test_rotation_hypotheses_504_distinct_rotations():
     assert d.min() > np.radians(5)
     # In-plane rotations keep the viewing direction of their viewpoint.
     np.testing.assert_allclose(R[:12, 2], np.broadcast_to(R[0, 2], (12, 3)), atol=1e-12)
+
+
+def _turn_z(deg: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    a = np.radians(deg)
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    T[:3, 3] = t
+    return T
+
+
+def test_constant_velocity_prediction_repeats_the_last_motion_and_refuses_implausible_steps():
+    from uapose.core.pose.estimator import predict_pose
+
+    start = _turn_z(10.0, (0.0, 0.0, 0.5))
+    step = _turn_z(5.0, (0.004, -0.002, 0.001))  # camera-frame motion of one frame
+    prev = step @ start
+    np.testing.assert_allclose(predict_pose(start, prev, np.zeros(3), 0.1), step @ step @ start, atol=1e-12)
+    half = predict_pose(start, prev, np.zeros(3), 0.1, velocity=0.5)  # half the step: 2.5 degrees on
+    assert abs(np.degrees(np.arctan2(half[1, 0], half[0, 0])) - 17.5) < 1e-9
+    assert predict_pose(start, prev, np.zeros(3), 0.1, velocity=0.0) is prev
+    fast = _turn_z(25.0) @ start  # over MAX_PREDICTED_DEG in one frame: not extrapolated
+    assert predict_pose(start, fast, np.zeros(3), 0.1) is fast
+    far = _turn_z(0.0, (0.0, 0.0, 0.2)) @ start  # the centre would move twice the radius
+    assert predict_pose(start, far, np.zeros(3), 0.1) is far

@@ -57,10 +57,16 @@ def gt_prior_fn(mesh, mm: float, deg: float, seed: int = 0, rasterizer=None) -> 
 
 def run_prior_fn(run_dir, names: list[str], rasterizer=None) -> Callable[[Frame], Prior | None]:
     """A function frame -> the prior a RUN's loop saw: the run's start model (``RUN/model/initial.ply``)
-    rendered at the run's pose of the frame before (None where it has none). Replays a mask source on the
-    priors of a real run: a model from two views, with its unseen side guessed, at tracked poses."""
+    rendered where the loop predicted the object (None where the run has no pose before the frame). The
+    prediction is the tracker's start (``core.pose.estimator.predict_pose``, the run's ``track_velocity``)
+    from the run's two poses before the frame when the frame before was tracked with confidence
+    (``frames.csv``: ok, not low-confidence, anchored or relocalised), else the pose of the frame before.
+    Replays a mask source on the priors of a real run: a model from two views, with its unseen side guessed,
+    at tracked poses (the flip test's replacements are not in ``frames.csv``; after one the replay predicts
+    where the loop did not)."""
     from ..mesh import load_mesh
-    from ..run_folder import read_run_poses
+    from ..pose.estimator import predict_pose
+    from ..run_folder import read_frames_csv, read_run_poses, read_summary
 
     if rasterizer is None:
         from ..raster import get_rasterizer
@@ -72,13 +78,23 @@ def run_prior_fn(run_dir, names: list[str], rasterizer=None) -> Callable[[Frame]
         raise FileNotFoundError(f"prior run {run_dir}: no start model {model}")
     mesh = load_mesh(model)
     poses = read_run_poses(run_dir, names)
+    rows = {str(r.get("name")): r for r in read_frames_csv(run_dir)}
+    velocity = float(read_summary(run_dir).get("settings", {}).get("pose", {}).get("track_velocity", 1.0))
     index = {n: i for i, n in enumerate(names)}
+    finite = lambda T: T is not None and bool(np.all(np.isfinite(T)))
+
+    def tracked_confidently(i: int) -> bool:
+        r = rows.get(names[i])
+        return (r is not None and i > 0 and r.get("status") == "ok"
+                and not any(int(r.get(k) or 0) for k in ("low_confidence", "anchored", "relocalized")))
 
     def prior(frame: Frame) -> Prior | None:
         i = index.get(frame.name, 0)
         T = poses[i - 1] if i > 0 else None
-        if T is None or not np.all(np.isfinite(T)):
+        if not finite(T):
             return None
+        if i >= 2 and finite(poses[i - 2]) and tracked_confidently(i - 1):
+            T = predict_pose(poses[i - 2], T, mesh.center, mesh.radius, velocity)
         h, w = frame.depth.shape
         return render_prior(mesh, frame.K, T, h, w, rasterizer)
 

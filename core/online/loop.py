@@ -856,8 +856,12 @@ class OnlineRunner:
         if self._prev_pose is not None:
             from ..masks import render_prior
 
+            # The prior at the pose the tracker will start from (constant velocity when it trusts the last
+            # step), not the previous frame's: under fast hand motion the object moves several pixels a frame.
+            predict = getattr(self.estimator, "predict", None)
+            at = predict(self._prev_pose) if predict is not None else self._prev_pose
             h, w = frame.depth.shape
-            prior = render_prior(self.model, frame.K, self._prev_pose, h, w, self._rasterizer)
+            prior = render_prior(self.model, frame.K, at, h, w, self._rasterizer)
         frame.mask, info = self._masks.mask(frame, *(prior or ()))
         self.mask_sources[info.source] = self.mask_sources.get(info.source, 0) + 1
         if frame.mask is not None:

@@ -37,6 +37,25 @@ MAX_PREDICTED_DEG = 20.0
 """Largest frame-to-frame rotation the constant-velocity prediction extrapolates."""
 
 
+def predict_pose(before: np.ndarray, prev: np.ndarray, center: np.ndarray, radius: float,
+                 velocity: float = 1.0) -> np.ndarray:
+    """Constant-velocity prediction: (4, 4) ``prev`` moved on by ``velocity`` times the camera-frame motion
+    from (4, 4) ``before`` to ``prev``. ``prev`` itself when ``velocity`` <= 0 or the step is implausible:
+    over ``MAX_PREDICTED_DEG``, or moving the object's centre (``center``, (3,) in the object frame) by
+    more than ``radius``."""
+    if velocity <= 0:
+        return prev
+    from ..se3 import se3_exp, se3_log
+
+    step = velocity * se3_log(prev @ np.linalg.inv(before))
+    c = prev[:3, :3] @ center + prev[:3, 3]
+    moved = se3_exp(step)
+    shift = moved[:3, :3] @ c + moved[:3, 3] - c  # how far the object centre would move
+    if np.degrees(np.linalg.norm(step[3:])) > MAX_PREDICTED_DEG or np.linalg.norm(shift) > radius:
+        return prev
+    return moved @ prev
+
+
 @dataclass
 class PoseResult:
     """The outcome of registering or tracking one frame."""
@@ -282,25 +301,15 @@ class PoseEstimator:
         nan = np.full(len(poses), np.nan)
         return ScoreDetails(score, nan, nan, nan, seen, unc, np.zeros(len(poses), np.int64))
 
-    def _predict(self, prev: np.ndarray) -> np.ndarray:
-        """The tracking start: ``prev``, or, with ``track_velocity`` > 0 and ``prev`` the last pose this
-        estimator tracked confidently, ``prev`` moved on by that fraction of the last frame-to-frame
-        motion (constant velocity). No prediction after a low-confidence frame or an implausible
-        step (over ``MAX_PREDICTED_DEG`` or one model radius): once lost, extrapolating only flies
-        further away."""
-        k = self.settings.track_velocity
+    def predict(self, prev: np.ndarray) -> np.ndarray:
+        """The tracking start for (4, 4) object-to-camera ``prev``: :func:`predict_pose` from the last two poses
+        when ``prev`` is the last pose this estimator tracked confidently, else ``prev`` (once lost,
+        extrapolating only flies further away). The online loop renders a tracked frame's mask prior at
+        this pose too, so the mask source and the tracker start from the same place."""
         h = self._history
-        if k <= 0 or len(h) != 2 or not np.allclose(h[1], prev, atol=1e-9):
+        if len(h) != 2 or not np.allclose(h[1], prev, atol=1e-9):
             return prev
-        from ..se3 import se3_exp, se3_log
-
-        step = k * se3_log(prev @ np.linalg.inv(h[0]))  # camera-frame motion of the last frame
-        c = prev[:3, :3] @ self.model.center + prev[:3, 3]
-        moved = se3_exp(step)
-        shift = moved[:3, :3] @ c + moved[:3, 3] - c  # how far the object centre would move
-        if np.degrees(np.linalg.norm(step[3:])) > MAX_PREDICTED_DEG or np.linalg.norm(shift) > self.model.radius:
-            return prev
-        return moved @ prev
+        return predict_pose(h[0], prev, self.model.center, self.model.radius, self.settings.track_velocity)
 
     def _bad_frame(self, frame) -> str:
         return check_frame(frame, self.settings.min_valid_pixels)
@@ -388,7 +397,7 @@ class PoseEstimator:
             return PoseResult(prev[0].copy(), status=status, low_confidence=True,
                               timings={"total": time.perf_counter() - t0})
         obs = prepare_observation(frame, s.photo_blur)
-        start = self._predict(prev[0])
+        start = self.predict(prev[0])
         self._since_kp += 1
         matched, kp = None, None
         if self._keypoints is not None and s.kp_every > 0 and self._since_kp >= s.kp_every:
