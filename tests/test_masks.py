@@ -333,3 +333,40 @@ def test_synth_mask_noise_changes_only_masks(tmp_path):
         if (b / "masks" / name).is_file():
             differs += (b / "masks" / name).read_bytes() != (a / "masks" / name).read_bytes()
     assert differs >= 1
+
+
+def test_a_runs_replayed_prior_is_where_its_loop_predicted_the_object(tmp_path):
+    """``run_prior_fn``: on a constant motion the prediction from the two poses before a frame is the frame's own
+    pose (closed form), so the prior is the render there; after a low-confidence frame it is the pose before."""
+    from test_pose_scenes import K as K_BOX, H as H_BOX, W as W_BOX, TILTED, box_mesh, perturb, pose_at
+
+    from uapose.core.masks.evaluate import run_prior_fn
+    from uapose.core.masks.prior import render_prior
+    from uapose.core.sequence import write_pose
+
+    mesh = box_mesh()
+    c = mesh.center
+    poses = [pose_at(TILTED, [0.0, 0.0, 0.5], c)]
+    step = perturb(poses[0], c, [0.3, 1.0, 0.2], 4.0, [0.006, 0.0, 0.0]) @ np.linalg.inv(poses[0])
+    for _ in range(4):  # 4 degrees and 6 mm a frame, the same camera-frame motion every frame
+        poses.append(step @ poses[-1])
+    run = tmp_path / "run"
+    (run / "model").mkdir(parents=True)
+    mesh.save_ply(run / "model" / "initial.ply")
+    (run / "poses").mkdir()
+    names = [f"{i:06d}" for i in range(5)]
+    for n, T in zip(names, poses):
+        write_pose(run / "poses" / f"{n}.txt", T)
+    low = [0, 0, 0, 1, 0]  # frame 3 was tracked with low confidence
+    (run / "frames.csv").write_text("frame,name,status,low_confidence,anchored,relocalized\n"
+                                    + "".join(f"{i},{n},ok,{low[i]},0,0\n" for i, n in enumerate(names)))
+    prior = run_prior_fn(run, names)
+    frame = lambda i: Frame(np.zeros((H_BOX, W_BOX, 3), np.uint8), np.zeros((H_BOX, W_BOX), np.float32), K_BOX,
+                            None, None, names[i])
+    at = lambda T: render_prior(mesh, K_BOX, T, H_BOX, W_BOX).mask
+    assert prior(frame(0)) is None
+    assert np.array_equal(prior(frame(1)).mask, at(poses[0]))  # one pose before: nothing to extrapolate from
+    assert mask_iou(prior(frame(2)).mask, at(poses[2])) > 0.99
+    assert mask_iou(prior(frame(2)).mask, at(poses[1])) < 0.95  # the motion is visible in the mask
+    assert mask_iou(prior(frame(3)).mask, at(poses[3])) > 0.99
+    assert np.array_equal(prior(frame(4)).mask, at(poses[3]))  # frame 3 was not trusted: no extrapolation
