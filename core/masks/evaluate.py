@@ -85,7 +85,7 @@ def run_prior_fn(run_dir, names: list[str], rasterizer=None) -> Callable[[Frame]
 
     def tracked_confidently(i: int) -> bool:
         r = rows.get(names[i])
-        return (r is not None and i > 0 and r.get("status") == "ok"
+        return (r is not None and r.get("status") == "ok"
                 and not any(int(r.get(k) or 0) for k in ("low_confidence", "anchored", "relocalized")))
 
     def prior(frame: Frame) -> Prior | None:

@@ -858,6 +858,7 @@ class OnlineRunner:
 
             # The prior at the pose the tracker will start from (constant velocity when it trusts the last
             # step), not the previous frame's: under fast hand motion the object moves several pixels a frame.
+            # An estimator from estimator_factory without ``predict`` gets the previous pose, as before.
             predict = getattr(self.estimator, "predict", None)
             at = predict(self._prev_pose) if predict is not None else self._prev_pose
             h, w = frame.depth.shape
