@@ -115,15 +115,22 @@ def _encode_kernel(x, table, res, offsets, hashed, sizes, out):
 
 
 @nb.njit(inline="always")
-def _add_row(grad_table, touched, idx, w, grad_out, n, base, n_feat):
-    touched[idx] = True
+def _add_row(grad_table, touched, rows, count, lev, idx, w, grad_out, n, base, n_feat):
+    if not touched[idx]:  # list the row once: the optimiser visits only listed rows
+        touched[idx] = True
+        rows[count[lev]] = idx
+        count[lev] += 1
     for f in range(n_feat):
         grad_table[idx, f] += w * grad_out[n, base + f]
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
-def _scatter_kernel(x, grad_out, res, offsets, hashed, sizes, grad_table, touched):
-    """Accumulate d loss / d table into the first F columns of ``grad_table`` and flag the rows."""
+def _scatter_kernel(x, grad_out, res, offsets, hashed, sizes, grad_table, touched, rows, count):
+    """Accumulate d loss / d table into the first F columns of ``grad_table``, flag and list the rows.
+
+    Level ``lev`` lists its newly touched rows in ``rows[offsets[lev]:offsets[lev] + count[lev]]``
+    (its own rows' slots, so levels never share a slot).
+    """
     n_points = x.shape[0]
     n_levels = res.shape[0]
     n_feat = grad_out.shape[1] // n_levels
@@ -137,27 +144,29 @@ def _scatter_kernel(x, grad_out, res, offsets, hashed, sizes, grad_table, touche
                 continue
             c = _corners(x[n, 0], x[n, 1], x[n, 2], res[lev], offsets[lev], hashed[lev], sizes[lev])
             base = lev * n_feat
-            _add_row(grad_table, touched, c[0], c[8], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, c[1], c[9], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, c[2], c[10], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, c[3], c[11], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, c[4], c[12], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, c[5], c[13], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, c[6], c[14], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, c[7], c[15], grad_out, n, base, n_feat)
+            lst = rows[offsets[lev]:offsets[lev] + sizes[lev]]
+            _add_row(grad_table, touched, lst, count, lev, c[0], c[8], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[1], c[9], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[2], c[10], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[3], c[11], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[4], c[12], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[5], c[13], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[6], c[14], grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[7], c[15], grad_out, n, base, n_feat)
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
-def _sparse_adam_kernel(table, state, touched, lr, beta1, beta2, eps, bc1, bc2):
-    """``state`` (rows, 3 F) holds per row [gradient, first moment, second moment]."""
+def _sparse_adam_kernel(table, state, touched, rows, count, offsets, lr, beta1, beta2, eps, bc1, bc2):
+    """``state`` (rows, 3 F) holds per row [gradient, first moment, second moment].
+
+    Only the rows the scatter listed are visited (about 2 % of the table in a training step:
+    scanning the whole table's flags cost more than updating them). Each row's update depends on
+    that row alone, so the visiting order does not change the result.
+    """
     n_feat = table.shape[1]
-    n_rows = table.shape[0]
-    n_blocks = (n_rows + 4095) // 4096
-    # rows in increasing order: the touched rows cluster near the surface, so this streams
-    for blk in nb.prange(n_blocks):
-        for idx in range(blk * 4096, min(n_rows, (blk + 1) * 4096)):
-            if not touched[idx]:
-                continue
+    for lev in nb.prange(count.shape[0]):
+        for j in range(count[lev]):
+            idx = rows[offsets[lev] + j]
             for f in range(n_feat):
                 g = state[idx, f]
                 m = beta1 * state[idx, n_feat + f] + (1.0 - beta1) * g
@@ -167,6 +176,7 @@ def _sparse_adam_kernel(table, state, touched, lr, beta1, beta2, eps, bc1, bc2):
                 table[idx, f] -= lr * (m / bc1) / (math.sqrt(v / bc2) + eps)
                 state[idx, f] = 0.0
             touched[idx] = False
+        count[lev] = 0
 
 
 def level_resolutions(levels: int, base_resolution: int, finest_resolution: int) -> list[int]:
@@ -226,6 +236,9 @@ class GridEncoding(torch.nn.Module):
         # backward scatter and the optimiser step touch one cache line per row, not three.
         self.state = np.zeros((n_rows, 3 * self.features), np.float32)
         self._touched = np.zeros(n_rows, np.bool_)
+        # The touched rows listed per level (level l in its own slots rows[offsets[l]:...]) and counted.
+        self._touched_rows = np.empty(n_rows, np.int64)
+        self._touched_count = np.zeros(len(self.resolutions), np.int64)
         # An empty tensor that requires grad, so autograd calls our backward even though the
         # table itself is not an autograd leaf (its gradient goes to ``self.grad``).
         self.anchor = torch.zeros(0, requires_grad=True)
@@ -251,7 +264,8 @@ class GridEncoding(torch.nn.Module):
         """Add d loss / d table of points ``x`` (N, 3) with output gradient (N, out_dim)."""
         x = np.ascontiguousarray(x, dtype=np.float32)
         _scatter_kernel(x, np.ascontiguousarray(grad_out, np.float32), self.res, self.offsets,
-                        self.hashed, self.sizes, self.state, self._touched)
+                        self.hashed, self.sizes, self.state, self._touched, self._touched_rows,
+                        self._touched_count)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 3) -> (N, out_dim); differentiable with respect to the table only."""
@@ -267,7 +281,7 @@ class GridEncoding(torch.nn.Module):
     @property
     def n_touched(self) -> int:
         """Table rows with gradient waiting for the next optimiser step."""
-        return int(np.count_nonzero(self._touched))
+        return int(self._touched_count.sum())
 
 
 class SparseGridAdam:
@@ -286,4 +300,5 @@ class SparseGridAdam:
         self.t += 1
         b1, b2 = self.betas
         e = self.encoding
-        _sparse_adam_kernel(e.table.numpy(), e.state, e._touched, self.lr, b1, b2, self.eps, 1.0 - b1**self.t, 1.0 - b2**self.t)
+        _sparse_adam_kernel(e.table.numpy(), e.state, e._touched, e._touched_rows, e._touched_count, e.offsets,
+                            self.lr, b1, b2, self.eps, 1.0 - b1**self.t, 1.0 - b2**self.t)

@@ -11,6 +11,11 @@ Two choices of ours:
   field falls back to a closed sphere, so regions no view constrains (inside, or behind a
   partially seen object) stay "inside" and marching cubes returns one closed surface whose
   unseen part the uncertainty marks (u = 1). It also serves as the geometric initialisation.
+
+One choice for speed: Omega's input (8 grid features + 3 coordinates = 11 columns) is zero-padded
+to a multiple of 8. MKL's matrix products for the backward pass with an 11-column operand were
+4-8x slower than with 16 on our CPUs (docs/speed.md, "The rebuild"); the padded weight columns
+start at zero and get exactly zero gradient, so they stay zero and the network is the same function.
 """
 
 from __future__ import annotations
@@ -30,13 +35,19 @@ class SDFNetwork(nn.Module):
         self.encoding = encoding
         self.feature_dim = int(feature_dim)
         self.prior_radius = float(prior_radius)
-        # Omega: 2 layers (in -> hidden -> 1 + feature), ReLU except the last.
-        self.geometry = nn.Sequential(
-            nn.Linear(encoding.out_dim + 3, hidden), nn.ReLU(), nn.Linear(hidden, 1 + feature_dim))
+        # Omega: 2 layers (in -> hidden -> 1 + feature), ReLU except the last. The first layer is
+        # initialised as an (in -> hidden) layer, then given zero columns for the padded inputs.
+        n_in = encoding.out_dim + 3
+        self.n_pad = -n_in % 8
+        first = nn.Linear(n_in, hidden)
+        if self.n_pad:  # no second random initialisation: the other layers draw what they drew before
+            first.weight = nn.Parameter(torch.cat([first.weight.detach(), torch.zeros(hidden, self.n_pad)], 1))
+            first.in_features = n_in + self.n_pad
+        self.geometry = nn.Sequential(first, nn.ReLU(inplace=True), nn.Linear(hidden, 1 + feature_dim))
         # Phi: 3 layers (f, d -> hidden -> hidden -> 3), ReLU except the last, then sigmoid.
         self.appearance = nn.Sequential(
-            nn.Linear(feature_dim + 3, appearance_hidden), nn.ReLU(),
-            nn.Linear(appearance_hidden, appearance_hidden), nn.ReLU(),
+            nn.Linear(feature_dim + 3, appearance_hidden), nn.ReLU(inplace=True),
+            nn.Linear(appearance_hidden, appearance_hidden), nn.ReLU(inplace=True),
             nn.Linear(appearance_hidden, 3))
         # Start the residual at zero so training starts from the sphere prior.
         with torch.no_grad():
@@ -45,7 +56,10 @@ class SDFNetwork(nn.Module):
 
     def geometry_forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distance (N,) and feature (N, feature_dim) at normalised points x (N, 3)."""
-        h = self.geometry(torch.cat([self.encoding(x), x], 1))
+        parts = [self.encoding(x), x]
+        if self.n_pad:
+            parts.append(x.new_zeros(len(x), self.n_pad))
+        h = self.geometry(torch.cat(parts, 1))
         prior = torch.linalg.vector_norm(x, dim=1) - self.prior_radius
         return h[:, 0] + prior, h[:, 1:]
 

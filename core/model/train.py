@@ -74,7 +74,7 @@ def train_sdf(net: SDFNetwork, bank: RayBank, norm: Normalization, settings: "Mo
     n_eik_band = min(s.n_eikonal_band, n_fg * nb_)
     n_c = min(s.color_rays, n_fg)
 
-    opt_mlp = torch.optim.Adam(net.mlp_parameters(), lr=s.lr_mlp, betas=(0.9, 0.99))
+    opt_mlp = torch.optim.Adam(net.mlp_parameters(), lr=s.lr_mlp, betas=(0.9, 0.99), fused=True)
     opt_grid = SparseGridAdam(net.encoding, lr=s.lr_grid)
     history: list[dict] = []
     t_start = time.perf_counter()
