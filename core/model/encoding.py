@@ -10,12 +10,12 @@ Instant-NGP paper's hash) when it does not, so the paper's settings give exactly
 Why custom kernels: in plain torch the gather / ``index_add_`` over 8 corners x 4 levels and
 the dense Adam update of the whole table (about 5 M floats) dominate a training step. Here:
 
-- the forward pass is one fused, parallel numba loop (corner indices, trilinear weights and the
-  weighted sum in registers, the 8 corners written out: 3x faster than a loop over corners);
-- the backward pass scatters into a persistent gradient buffer and flags which table rows it
-  touched (one thread per level: levels own disjoint rows, so the sum order is fixed and
+- the forward pass is one fused, parallel numba loop (corner rows and trilinear interpolation
+  as nested lerps in registers, the 8 corners written out);
+- the backward pass scatters into a persistent gradient buffer and flags and lists which table
+  rows it touched (one thread per level: levels own disjoint rows, so the sum order is fixed and
   training is deterministic);
-- :class:`SparseGridAdam` updates only the touched rows; points whose output gradient is exactly
+- :class:`SparseGridAdam` updates only the listed rows; points whose output gradient is exactly
   zero (free-space samples once their hinge is inactive) touch none. Skipping rows whose
   gradient is zero is what Instant-NGP does too; untouched rows keep their moments (lazy Adam).
 
@@ -59,44 +59,20 @@ def _hash(ix, iy, iz, offset, size):
 
 
 @nb.njit(inline="always")
-def _corners(x0, x1, x2, r, offset, hashed, size):
-    """Table rows and trilinear weights of the 8 cell corners around one point at one level.
+def _rows(ix, iy, iz, r, offset, hashed, size):
+    """Table rows of the 8 cell corners with lower corner (ix, iy, iz) at one level.
 
-    Corner k has offsets (k & 1, k >> 1 & 1, k >> 2 & 1) along (x, y, z). Written out (no
-    loop, no per-corner branch): this is what makes the kernels compute-light.
+    Corner k has offsets (k & 1, k >> 1 & 1, k >> 2 & 1) along (x, y, z).
     """
-    ix, fx = _cell(x0, r)
-    iy, fy = _cell(x1, r)
-    iz, fz = _cell(x2, r)
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    wyz00 = gy * gz
-    wyz10 = fy * gz
-    wyz01 = gy * fz
-    wyz11 = fy * fz
     if hashed:
-        i0 = _hash(ix, iy, iz, offset, size)
-        i1 = _hash(ix + 1, iy, iz, offset, size)
-        i2 = _hash(ix, iy + 1, iz, offset, size)
-        i3 = _hash(ix + 1, iy + 1, iz, offset, size)
-        i4 = _hash(ix, iy, iz + 1, offset, size)
-        i5 = _hash(ix + 1, iy, iz + 1, offset, size)
-        i6 = _hash(ix, iy + 1, iz + 1, offset, size)
-        i7 = _hash(ix + 1, iy + 1, iz + 1, offset, size)
-    else:
-        sy = r + 1
-        sz = sy * sy
-        i0 = offset + ix + sy * iy + sz * iz
-        i1 = i0 + 1
-        i2 = i0 + sy
-        i3 = i2 + 1
-        i4 = i0 + sz
-        i5 = i4 + 1
-        i6 = i4 + sy
-        i7 = i6 + 1
-    return (i0, i1, i2, i3, i4, i5, i6, i7,
-            gx * wyz00, fx * wyz00, gx * wyz10, fx * wyz10, gx * wyz01, fx * wyz01, gx * wyz11, fx * wyz11)
+        return (_hash(ix, iy, iz, offset, size), _hash(ix + 1, iy, iz, offset, size),
+                _hash(ix, iy + 1, iz, offset, size), _hash(ix + 1, iy + 1, iz, offset, size),
+                _hash(ix, iy, iz + 1, offset, size), _hash(ix + 1, iy, iz + 1, offset, size),
+                _hash(ix, iy + 1, iz + 1, offset, size), _hash(ix + 1, iy + 1, iz + 1, offset, size))
+    sy = r + 1
+    sz = sy * sy
+    i0 = offset + ix + sy * iy + sz * iz
+    return (i0, i0 + 1, i0 + sy, i0 + sy + 1, i0 + sz, i0 + sz + 1, i0 + sz + sy, i0 + sz + sy + 1)
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
@@ -106,12 +82,21 @@ def _encode_kernel(x, table, res, offsets, hashed, sizes, out):
     n_feat = table.shape[1]
     for n in nb.prange(n_points):
         for lev in range(n_levels):
-            c = _corners(x[n, 0], x[n, 1], x[n, 2], res[lev], offsets[lev], hashed[lev], sizes[lev])
+            r = res[lev]
+            ix, fx = _cell(x[n, 0], r)
+            iy, fy = _cell(x[n, 1], r)
+            iz, fz = _cell(x[n, 2], r)
+            c = _rows(ix, iy, iz, r, offsets[lev], hashed[lev], sizes[lev])
             for f in range(n_feat):
-                out[n, lev * n_feat + f] = (c[8] * table[c[0], f] + c[9] * table[c[1], f]
-                                            + c[10] * table[c[2], f] + c[11] * table[c[3], f]
-                                            + c[12] * table[c[4], f] + c[13] * table[c[5], f]
-                                            + c[14] * table[c[6], f] + c[15] * table[c[7], f])
+                # trilinear interpolation as nested lerps: half the multiplications of the 8 weights,
+                # and 2x faster here than the weighted sum
+                a = table[c[0], f] + fx * (table[c[1], f] - table[c[0], f])
+                b = table[c[2], f] + fx * (table[c[3], f] - table[c[2], f])
+                d = table[c[4], f] + fx * (table[c[5], f] - table[c[4], f])
+                e = table[c[6], f] + fx * (table[c[7], f] - table[c[6], f])
+                a = a + fy * (b - a)
+                d = d + fy * (e - d)
+                out[n, lev * n_feat + f] = a + fz * (d - a)
 
 
 @nb.njit(inline="always")
@@ -135,24 +120,35 @@ def _scatter_kernel(x, grad_out, res, offsets, hashed, sizes, grad_table, touche
     n_levels = res.shape[0]
     n_feat = grad_out.shape[1] // n_levels
     for lev in nb.prange(n_levels):  # levels own disjoint rows: no races, fixed summation order
+        r = res[lev]
+        base = lev * n_feat
+        lst = rows[offsets[lev]:offsets[lev] + sizes[lev]]
         for n in range(n_points):
             nonzero = False
             for f in range(n_feat):
-                if grad_out[n, lev * n_feat + f] != 0.0:
+                if grad_out[n, base + f] != 0.0:
                     nonzero = True
             if not nonzero:  # e.g. free-space samples whose hinge is inactive: leave rows untouched
                 continue
-            c = _corners(x[n, 0], x[n, 1], x[n, 2], res[lev], offsets[lev], hashed[lev], sizes[lev])
-            base = lev * n_feat
-            lst = rows[offsets[lev]:offsets[lev] + sizes[lev]]
-            _add_row(grad_table, touched, lst, count, lev, c[0], c[8], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, lst, count, lev, c[1], c[9], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, lst, count, lev, c[2], c[10], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, lst, count, lev, c[3], c[11], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, lst, count, lev, c[4], c[12], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, lst, count, lev, c[5], c[13], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, lst, count, lev, c[6], c[14], grad_out, n, base, n_feat)
-            _add_row(grad_table, touched, lst, count, lev, c[7], c[15], grad_out, n, base, n_feat)
+            ix, fx = _cell(x[n, 0], r)
+            iy, fy = _cell(x[n, 1], r)
+            iz, fz = _cell(x[n, 2], r)
+            c = _rows(ix, iy, iz, r, offsets[lev], hashed[lev], sizes[lev])
+            gx = 1.0 - fx
+            gy = 1.0 - fy
+            gz = 1.0 - fz
+            w00 = gy * gz
+            w10 = fy * gz
+            w01 = gy * fz
+            w11 = fy * fz
+            _add_row(grad_table, touched, lst, count, lev, c[0], gx * w00, grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[1], fx * w00, grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[2], gx * w10, grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[3], fx * w10, grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[4], gx * w01, grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[5], fx * w01, grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[6], gx * w11, grad_out, n, base, n_feat)
+            _add_row(grad_table, touched, lst, count, lev, c[7], fx * w11, grad_out, n, base, n_feat)
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
