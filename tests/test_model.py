@@ -105,6 +105,33 @@ def test_sparse_adam_equals_torch_adam_on_touched_rows():
     assert torch.allclose(enc.table, dense.detach(), atol=1e-6)
 
 
+def test_padded_geometry_input_is_the_unpadded_network():
+    """Omega's input is zero-padded for speed: the network must stay the (encoding + xyz) -> MLP function,
+    and the padded weight columns must stay exactly zero through training."""
+    from uapose.core.model.network import SDFNetwork
+
+    gen = torch.Generator().manual_seed(2)
+    enc = GridEncoding(4, 16, 128, 2, 22, init_scale=0.1, generator=gen)
+    net = SDFNetwork(enc, hidden=64, feature_dim=16)
+    n_in = enc.out_dim + 3
+    assert net.geometry[0].in_features % 8 == 0 and net.n_pad == net.geometry[0].in_features - n_in > 0
+    opt = torch.optim.Adam(net.mlp_parameters(), lr=1e-2)
+    x = torch.rand(300, 3, generator=gen) * 2 - 1
+    for _ in range(3):
+        sdf, feat = net.geometry_forward(x)
+        (sdf.square().mean() + feat.square().mean()).backward()
+        opt.step()
+        opt.zero_grad()
+    first, second = net.geometry[0], net.geometry[2]
+    assert torch.count_nonzero(first.weight[:, n_in:]) == 0
+    # the same function written out with the unpadded weights
+    with torch.no_grad():
+        h = torch.relu(torch.cat([enc(x), x], 1) @ first.weight[:, :n_in].T + first.bias) @ second.weight.T + second.bias
+        sdf, feat = net.geometry_forward(x)
+        assert torch.allclose(sdf, h[:, 0] + x.norm(dim=1) - net.prior_radius, atol=1e-5)
+        assert torch.allclose(feat, h[:, 1:], atol=1e-5)
+
+
 # ------------------------------------------------------------------- normalisation
 
 
