@@ -115,7 +115,7 @@ def test_padded_geometry_input_is_the_unpadded_network():
     net = SDFNetwork(enc, hidden=64, feature_dim=16)
     n_in = enc.out_dim + 3
     assert net.geometry[0].in_features % 8 == 0 and net.n_pad == net.geometry[0].in_features - n_in > 0
-    opt = torch.optim.Adam(net.mlp_parameters(), lr=1e-2)
+    opt = torch.optim.Adam(net.mlp_parameters(), lr=1e-2, fused=True)  # the optimiser train_sdf uses
     x = torch.rand(300, 3, generator=gen) * 2 - 1
     for _ in range(3):
         sdf, feat = net.geometry_forward(x)
