@@ -19,6 +19,11 @@ import sys
 # few cores: with a second BLAS thread, np.linalg.inv of a 4x4 took 3.8 ms instead of 3.8 us on this 2-core
 # machine under load, and a tracked frame with tracked masks 43 against 36 ms (docs/speed.md).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# OpenCV likewise: its images here are crops and single frames, and the frame reader runs beside the pose step
+# on the other core. With its thread pool the pose step's single-threaded sections (core/pose/observation.py:
+# _single_thread_cv2) resized the pool three times a frame, each waiting for the reader's conversions
+# (docs/speed.md).
+os.environ.setdefault("OPENCV_FOR_THREADS_NUM", "1")
 
 # subcommand -> (module in this package, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

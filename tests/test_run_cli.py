@@ -30,3 +30,19 @@ def test_first_frame_start_from_the_command_line(tiny_seq, tmp_path):  # noqa: F
 def test_bad_sequence_is_a_clear_error(tmp_path, capsys):
     assert main(["run", "--seq", str(tmp_path / "nope"), "--out", str(tmp_path / "run"), "--quiet"]) == 2
     assert "nope: not a folder" in capsys.readouterr().err
+
+
+def test_the_command_runs_blas_and_opencv_on_one_thread_unless_told_otherwise():
+    """``uapose`` sets numpy's BLAS and OpenCV to one thread before either is imported (docs/speed.md);
+    a user's own setting wins."""
+    import os
+    import subprocess
+    import sys
+
+    probe = "import uapose.cli, cv2, os; print(cv2.getNumThreads(), os.environ['OPENBLAS_NUM_THREADS'])"
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENCV_FOR_THREADS_NUM", "OPENBLAS_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["1", "1"]
+    env["OPENCV_FOR_THREADS_NUM"] = "2"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split()[0] == "2"

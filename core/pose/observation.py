@@ -56,6 +56,9 @@ def _single_thread_cv2():
     import cv2
 
     threads = cv2.getNumThreads()
+    if threads == 1:  # the `uapose` command runs OpenCV on one thread throughout (cli/__init__.py)
+        yield
+        return
     cv2.setNumThreads(1)
     try:
         yield
