@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from uapose.core.masks import ImageMaskTracker, MaskSource, PriorMaskSource, mask_iou
+from uapose.core.masks import ImageMaskTracker, MaskSource, MaskTrackerSettings, PriorMaskSource, mask_iou
 from uapose.core.sequence import Frame, Sequence, write_frame, write_K
 from uapose.render.mask_noise import (MaskNoiseRanges, SegmenterNoiseParams, corrupt_sequence_masks, lost_frames,
                                       segmenter_noise)
@@ -134,7 +134,8 @@ def test_unseen_model_surface_is_not_taken_for_an_occluder(rng):
 
     results = {}
     for tell_unseen in (False, True):
-        tracker = ImageMaskTracker()
+        # per pixel (no slack): the slack alone keeps the unseen half's pixels near the seen half
+        tracker = ImageMaskTracker(MaskTrackerSettings(occluder_slack_px=0))
         tracker.start(with_fingertips(ellipse(50, 60), np.zeros((H, W), bool), rng), ellipse(50, 60))
         for k in range(1, 6):
             cx = 50 + 3 * k
@@ -148,6 +149,67 @@ def test_unseen_model_surface_is_not_taken_for_an_occluder(rng):
     # kept < 1: the depth steps around the tip and the outline and the clean-up take a ring of pixels
     assert kept > 0.75 and tip_seen_kept < 0.05 and tip_unseen_kept < 0.05, results
     assert results[False][0] < 0.1, results  # not vacuous: without the unseen map that half is cut
+
+
+def test_nearest_depth_is_the_minimum_over_the_disk(rng):
+    """Brute force over the disk's offsets; empty pixels (0) are not values, the image border is outside."""
+    from uapose.core.masks.tracker import _disk, _nearest_depth
+
+    d = rng.uniform(0.5, 1.5, (30, 40)).astype(np.float32)
+    d[rng.random(d.shape) < 0.5] = 0.0
+    d[:, 30:] = 0.0  # a region far from any value stays empty
+    r = 3
+    offsets = np.argwhere(_disk(r) > 0) - r
+    ref = np.zeros_like(d)
+    for y in range(d.shape[0]):
+        for x in range(d.shape[1]):
+            vals = [d[y + dy, x + dx] for dy, dx in offsets
+                    if 0 <= y + dy < d.shape[0] and 0 <= x + dx < d.shape[1] and d[y + dy, x + dx] > 0]
+            ref[y, x] = min(vals) if vals else 0.0
+    out = _nearest_depth(d, r)
+    assert np.array_equal(out, ref)
+    assert (out[:, 34:] == 0).all() and (out[:, :30] > 0).mean() > 0.95
+    assert _nearest_depth(d, 0) is d
+
+
+def cylinder(cx: float, f: float = 600.0):
+    """An upright cylinder of radius 4 cm whose near side is 0.6 m away, seen by a camera of focal length ``f``:
+    (mask, depth) with the closed-form depth of its curved surface (0 outside)."""
+    dx = (XX - cx) * 0.6 / f  # metres from the axis, at the near side's distance
+    inside = (np.abs(dx) < 0.04) & (YY >= 10) & (YY < 110)
+    depth = np.where(inside, 0.64 - np.sqrt(np.maximum(0.04 ** 2 - dx ** 2, 0.0)), 0.0).astype(np.float32)
+    return inside, depth
+
+
+def test_occluder_slack_keeps_the_near_side_of_a_curved_object_under_a_shifted_prior(rng):
+    """A prior 12 px beside a cylinder renders its receding side over the real near side: per pixel that
+    reads as something in front of the object (here: more than 1 cm, an occluder) and a band of the object
+    8 px wide is cut; compared with the nearest rendered depth within the slack it is kept, while a
+    fingertip of the object's colour 4 cm in front of the near side is removed either way."""
+    def frame(cx, tip):
+        obj, depth = cylinder(cx)
+        f = scene(None, rng)
+        rgb, d = f.rgb.copy(), f.depth.copy()
+        rgb[obj] = (200, 50, 40)
+        d[obj] = depth[obj]
+        rgb[tip], d[tip] = (200, 50, 40), 0.56
+        return Frame(rgb, d, K), obj, depth
+
+    kept = {}
+    for slack in (0, 12):
+        tracker = ImageMaskTracker(MaskTrackerSettings(occluder_slack_px=slack, occluder_margin=0.01))
+        f0, obj0, _ = frame(60, np.zeros((H, W), bool))
+        tracker.start(f0, obj0)
+        tip = ellipse(64, 50, 7, 7)
+        f1, obj1, _ = frame(64, tip)
+        prior, prior_depth = cylinder(76)  # 12 px off to the right
+        strip = obj1 & prior & (f1.depth < prior_depth - 0.01) & ~tip  # the object, 'in front' of the prior
+        assert strip.sum() > 500  # not vacuous: the shift really puts object pixels 2 cm in front
+        m, info = tracker.mask(f1, prior, prior_depth)
+        kept[slack] = ((m & strip).sum() / strip.sum(), (m & tip).sum() / tip.sum(), mask_iou(m, obj1 & ~tip))
+    assert kept[0][0] < 0.2, kept  # per pixel: the near side is cut as an occluder
+    assert kept[12][0] > 0.8 and kept[12][1] < 0.05 and kept[12][2] > 0.9, kept
+    assert kept[0][1] < 0.05, kept
 
 
 def test_collapse_is_flagged_and_falls_back(rng):

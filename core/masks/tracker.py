@@ -15,7 +15,9 @@ Per frame, on a crop around the previous mask and the prior (the predicted pose'
 4. **occluders in front** (when the loop also passes the prior's rendered depth): pixels whose reading lies
    more than ``occluder_margin`` in front of the rendered object surface are something between camera and
    object (a hand, a gripper finger) and are background whatever their colour; they also teach the
-   background colours. Not so in front of the model's *unseen* surface (``prior_unseen``), which is a
+   background colours. "In front" of the nearest rendered depth within ``occluder_slack_px``: a prior a
+   few pixels off renders the object's receding side over its real near side. Not so in front of the
+   model's *unseen* surface (``prior_unseen``), which is a
    guess: there a reading on one depth-continuous surface with the seen, agreeing part is the object.
 5. the summed log-odds are thresholded, optionally refined by ``cv2.grabCut`` (its GMMs see colour
    detail the histograms blur), cleaned morphologically, and only components touching the prior or the
@@ -48,6 +50,7 @@ class MaskTrackerSettings:
     anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
     learn_rejected: float = field(default=1.0, metadata={"help": "pixels inside the prior but left out of the mask with colour log-odds below -this also teach the background (an occluder inside the projection); 0 = off"})
     occluder_margin: float = field(default=0.02, metadata={"help": "a reading this far (m) in front of the prior's rendered depth is an occluder (needs prior_depth)"})
+    occluder_slack_px: int = field(default=8, metadata={"help": "the occluder test compares with the nearest rendered depth within this radius (pixels): a prior a few pixels off puts the object's own near side in front of the rendered far side (0 = per pixel)"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
     depth_margin: float = field(default=0.04, metadata={"help": "metres added to each side of the object's depth band (motion between frames)"})
@@ -94,6 +97,17 @@ def _depth_edges(depth: np.ndarray, step: float) -> np.ndarray:
     edge[1:] |= jump
     edge[:-1] |= jump
     return edge
+
+
+def _nearest_depth(depth: np.ndarray, radius: int) -> np.ndarray:
+    """(h, w) float32: the smallest positive value of an (h, w) depth map over the disk of ``radius`` pixels
+    around each pixel (:func:`_disk`, OpenCV's ellipse); 0 where no pixel of the disk has a value."""
+    if radius <= 0:
+        return depth
+    far = np.float32(1e6)
+    d = np.where(depth > 0, depth, far).astype(np.float32)
+    d = cv2.erode(d, _disk(radius), borderType=cv2.BORDER_CONSTANT, borderValue=float(far))
+    return np.where(d < far, d, 0.0).astype(np.float32)
 
 
 def _disk(r: int) -> np.ndarray:
@@ -222,7 +236,8 @@ class ImageMaskTracker:
             y0, y1, x0, x1 = box
             d, pd = frame.depth[y0:y1, x0:x1], prior_depth[y0:y1, x0:x1]
             pr = prior[y0:y1, x0:x1]
-            front = pr & (d > 0) & (pd > 0) & (d < pd - s.occluder_margin)
+            near = _nearest_depth(pd, s.occluder_slack_px)
+            front = pr & (d > 0) & (pd > 0) & (d < near - s.occluder_margin)
             if prior_unseen is not None:
                 if np.shape(prior_unseen) != (h, w):
                     raise ValueError(f"prior_unseen: shape {np.shape(prior_unseen)} does not match the frame {(h, w)}")
