@@ -204,8 +204,8 @@ def test_occluder_slack_keeps_the_near_side_of_a_curved_object_under_a_shifted_p
         f1, obj1, _ = frame(64, tip)
         prior, prior_depth = cylinder(76)  # 12 px off to the right
         strip = obj1 & prior & (f1.depth < prior_depth - 0.01) & ~tip  # the object, 'in front' of the prior
-        assert strip.sum() > 500  # not vacuous: the shift really puts object pixels 2 cm in front
-        m, info = tracker.mask(f1, prior, prior_depth)
+        assert strip.sum() > 500  # not vacuous: the shift really puts object pixels over 1 cm in front
+        m, _ = tracker.mask(f1, prior, prior_depth)
         kept[slack] = ((m & strip).sum() / strip.sum(), (m & tip).sum() / tip.sum(), mask_iou(m, obj1 & ~tip))
     assert kept[0][0] < 0.2, kept  # per pixel: the near side is cut as an occluder
     assert kept[12][0] > 0.8 and kept[12][1] < 0.05 and kept[12][2] > 0.9, kept

@@ -235,8 +235,8 @@ class FlipTest:
         # Nearest-neighbour warps copy values, so cleaning the crop equals cleaning the frame first (which
         # cost 3 ms a check on a 640 x 480 frame).
         depth = np.nan_to_num(cv2.warpAffine(np.asarray(obs.depth, np.float32), A, (s, s), flags=cv2.INTER_NEAREST))
-        mask8 = obs.mask.view(np.uint8) if obs.mask.dtype == bool and obs.mask.flags.c_contiguous else obs.mask.astype(np.uint8)
-        mask = cv2.warpAffine(mask8, A, (s, s), flags=cv2.INTER_NEAREST) > 0
+        mask = cv2.warpAffine(np.ascontiguousarray(obs.mask, dtype=bool).view(np.uint8), A, (s, s),
+                              flags=cv2.INTER_NEAREST) > 0
         ab_obs = _lab_ab(rgb, self.blur)
         blur = (lambda x: cv2.GaussianBlur(x, (0, 0), self.blur)) if self.blur > 0 else (lambda x: x)
         obs_rgb, rend_rgb = blur(rgb.astype(np.float32)), [blur(r.rgb[k].astype(np.float32)) for k in range(n)]
