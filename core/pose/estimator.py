@@ -243,11 +243,14 @@ class PoseEstimator:
         from ..se3 import geodesic_angle
 
         F = refiner.refine(self.model, obs, pose[None] @ self._flips, iters)
-        df = self._details(obs, F)
         far = np.degrees(geodesic_angle(F[:, :3, :3], np.repeat(pose[None, :3, :3], len(F), 0))) > 30.0
-        # Rivals fit the depth and silhouette about as well, on seen and unseen surface alike.
+        # Rivals fit the depth and silhouette about as well, on seen and unseen surface alike; only they are
+        # scored and compared further (the others fit worse than the pose, whatever their colours say).
         geo = self._flip_test.geometry(self.model, obs, np.concatenate([pose[None], F]))
-        rivals = [k for k in range(len(F)) if far[k] and geo[k + 1] >= geo[0] - s.flip_geo_tol]
+        F = F[[k for k in range(len(F)) if far[k] and geo[k + 1] >= geo[0] - s.flip_geo_tol]]
+        if not len(F):
+            return pose, d, i, self._undecided_alone(obs, pose, False), False
+        df = self._details(obs, F)
         # Appearance votes come from the anchor's seen surface only: a rebuilt model's texture on
         # surface first seen in tracked frames was learnt under the tracker's poses, so it agrees
         # with them by construction and cannot vote against them (measured: suite, mustard hand,
@@ -260,8 +263,8 @@ class PoseEstimator:
                                        s.score_size, s.crop_margin)[0]
             pose_rate, anchor_rate = rates[0], rates[1:]
         # A rival whose visible surface is mostly unseen cannot be checked by appearance.
-        checkable = [k for k in rivals if anchor_rate[k] <= s.t_u]
-        unchecked = [k for k in rivals if k not in checkable]
+        checkable = [k for k in range(len(F)) if anchor_rate[k] <= s.t_u]
+        unchecked = [k for k in range(len(F)) if k not in checkable]
         passes = ~((df.uncertainty_rate > s.t_u) | (df.seen_iou < s.t_s)) | low_confidence
         best, gain, undecided = None, 0.0, False
         if checkable:
@@ -280,15 +283,22 @@ class PoseEstimator:
             best, undecided = None, True
         if best is not None:
             pose, d, i, undecided = F[best].copy(), df, best, False
-        if (unchecked or self._partial) and not undecided:
-            # A twin may hide in surface the model has never seen (its shape there is a guess): only the
-            # pose's own seen texture can speak for it, against one flat colour on the same pixels.
-            ratio, t = (x[0] for x in self._flip_test.explained(anchor, obs, pose[None]))
-            if unchecked:  # a rival nobody can check: the pose needs its texture's support
-                undecided = not (ratio >= s.flip_support and t >= 2.0)
-            else:  # a partial model: the pose is in doubt when its texture contradicts the frame
-                undecided = bool(ratio < -s.flip_support and t < -2.0)
+        if not undecided:
+            undecided = self._undecided_alone(obs, pose, bool(unchecked))
         return pose, d, i, undecided, best is not None
+
+    def _undecided_alone(self, obs, pose: np.ndarray, unchecked: bool) -> bool:
+        """Whether the flip check leaves ``pose`` in doubt on its own texture's evidence: with a rival that no
+        colour vote could check (``unchecked``), or with a partial start model."""
+        if not (unchecked or self._partial):
+            return False
+        s = self.settings
+        # A twin may hide in surface the model has never seen (its shape there is a guess): only the
+        # pose's own seen texture can speak for it, against one flat colour on the same pixels.
+        ratio, t = (x[0] for x in self._flip_test.explained(self._anchor, obs, pose[None]))
+        if unchecked:  # a rival nobody can check: the pose needs its texture's support
+            return not (ratio >= s.flip_support and t >= 2.0)
+        return bool(ratio < -s.flip_support and t < -2.0)  # a partial model: its texture contradicts the frame
 
     def _details(self, obs, poses: np.ndarray) -> ScoreDetails:
         if isinstance(self.scorer, RenderCompareScorer):

@@ -144,27 +144,77 @@ class FlipVerdict:
         return 1 in self.votes(min_pixels, margin)
 
 
+class _CropRenders:
+    """N poses rendered into one crop beside the frame (what every comparison starts from).
+
+    The geometry of every pose is made at once; the colour data of a pose (white balance, blur, a*b*) and of
+    the frame only when a comparison first asks for them: a flip check measures the geometry of a pose and
+    its 3 flips but compares colours only for the flips that fit as well (usually one).
+    """
+
+    def __init__(self, r, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, blur: float,
+                 depth_tol: float) -> None:
+        self._r, self._rgb, self._blur = r, rgb, blur
+        n = len(r.mask)
+        self.fits = [r.mask[k] & mask & (depth > 0) & (np.abs(r.depth[k] - depth) < depth_tol) for k in range(n)]
+        # Geometry alone, seen or not: depth-agreeing pixels over the union of both masks.
+        self.geometry = np.array([self.fits[k].sum() / max(1, (r.mask[k] | mask).sum()) for k in range(n)], float)
+        self._frame: tuple[np.ndarray, np.ndarray] | None = None
+        self._poses: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def _smooth(self, x: np.ndarray) -> np.ndarray:
+        import cv2
+
+        return cv2.GaussianBlur(x, (0, 0), self._blur) if self._blur > 0 else x
+
+    def frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """((H, W, 2) a*b* of the blurred frame crop, (H, W, 3) float32 blurred frame crop)."""
+        if self._frame is None:
+            with _single_thread_cv2():
+                self._frame = (_lab_ab(self._rgb, self._blur), self._smooth(self._rgb.astype(np.float32)))
+        return self._frame
+
+    def pose(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Render row ``k``'s ((H, W) bool inliers: seen rendered pixels that agree with the frame's depth, away
+        from the silhouette; (H, W, 2) a*b* of the white-balanced, blurred render; (H, W, 3) float32 blurred
+        render without white balance)."""
+        if k not in self._poses:
+            import cv2
+
+            r, rgb = self._r, self._rgb
+            with _single_thread_cv2():
+                inl = self.fits[k] & ~r.uncertainty[k]
+                # Blur mixes the black background into silhouette pixels: compare away from the edge.
+                inl &= cv2.erode(r.mask[k].astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2) > 0
+                rend = r.rgb[k].astype(np.float32)
+                blurred = self._smooth(rend)
+                if inl.sum() >= 10:
+                    gain = (np.median(rgb[inl].astype(np.float32), 0) + 1.0) / (np.median(rend[inl], 0) + 1.0)
+                    rend = rend * np.clip(gain, 0.25, 4.0)
+                self._poses[k] = (inl, _lab_ab(rend, self._blur), blurred)
+        return self._poses[k]
+
+
 @dataclass
 class _Crop:
-    """N poses rendered into one crop beside the frame (what every comparison starts from)."""
+    """Some rows of a :class:`_CropRenders`: the poses one comparison asked for, in its order."""
 
-    inliers: list
-    """(H, W) bool per pose: seen rendered pixels that agree with the frame's depth, away from the silhouette."""
-    ab: list
-    """(H, W, 2) a*b* of each white-balanced, blurred render."""
-    ab_obs: np.ndarray
-    """(H, W, 2) a*b* of the blurred frame crop."""
-    obs_rgb: np.ndarray
-    """(H, W, 3) float32 blurred frame crop."""
-    rend_rgb: list
-    """(H, W, 3) float32 blurred render per pose (no white balance)."""
-    geometry: np.ndarray
-    """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen alike."""
+    renders: _CropRenders
+    rows: list
+    """Render row of each pose (the first is the pose the crop is centred on)."""
+
+    @property
+    def geometry(self) -> np.ndarray:
+        """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen alike."""
+        return self.renders.geometry[self.rows]
+
+    def pose(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(inliers, a*b*, blurred render) of pose ``k`` (see :meth:`_CropRenders.pose`)."""
+        return self.renders.pose(self.rows[k])
 
     def take(self, rows: list[int]) -> "_Crop":
         """The crop of the poses ``rows`` (the first must be the pose the crop is centred on)."""
-        return _Crop([self.inliers[k] for k in rows], [self.ab[k] for k in rows], self.ab_obs, self.obs_rgb,
-                     [self.rend_rgb[k] for k in rows], self.geometry[rows])
+        return _Crop(self.renders, [self.rows[k] for k in rows])
 
 
 def _rows_of(P: np.ndarray, Q: np.ndarray) -> list[int] | None:
@@ -237,26 +287,7 @@ class FlipTest:
         depth = np.nan_to_num(cv2.warpAffine(np.asarray(obs.depth, np.float32), A, (s, s), flags=cv2.INTER_NEAREST))
         mask = cv2.warpAffine(np.ascontiguousarray(obs.mask, dtype=bool).view(np.uint8), A, (s, s),
                               flags=cv2.INTER_NEAREST) > 0
-        ab_obs = _lab_ab(rgb, self.blur)
-        blur = (lambda x: cv2.GaussianBlur(x, (0, 0), self.blur)) if self.blur > 0 else (lambda x: x)
-        obs_rgb, rend_rgb = blur(rgb.astype(np.float32)), [blur(r.rgb[k].astype(np.float32)) for k in range(n)]
-        erode = np.ones((3, 3), np.uint8)
-        inliers, abs_ = [], []
-        geometry = np.zeros(n)
-        for k in range(n):
-            fits = r.mask[k] & mask & (depth > 0) & (np.abs(r.depth[k] - depth) < self.depth_tol)
-            # Geometry alone, seen or not: depth-agreeing pixels over the union of both masks.
-            geometry[k] = fits.sum() / max(1, (r.mask[k] | mask).sum())
-            inl = fits & ~r.uncertainty[k]
-            # Blur mixes the black background into silhouette pixels: compare away from the edge.
-            inl &= cv2.erode(r.mask[k].astype(np.uint8), erode, iterations=2) > 0
-            rend = r.rgb[k].astype(np.float32)
-            if inl.sum() >= 10:
-                gain = (np.median(rgb[inl].astype(np.float32), 0) + 1.0) / (np.median(rend[inl], 0) + 1.0)
-                rend = rend * np.clip(gain, 0.25, 4.0)
-            inliers.append(inl)
-            abs_.append(_lab_ab(rend, self.blur))
-        return _Crop(inliers, abs_, ab_obs, obs_rgb, rend_rgb, geometry)
+        return _Crop(_CropRenders(r, rgb, depth, mask, self.blur, self.depth_tol), list(range(n)))
 
     def geometry(self, model: ObjectMesh, obs, poses: np.ndarray) -> np.ndarray:
         """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen surface alike."""
@@ -274,13 +305,14 @@ class FlipTest:
         """
         P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
         c = self._prepare(model, obs, P)
-        inliers, abs_, ab_obs = c.inliers, c.ab, c.ab_obs
         ratio, tstat = np.full(len(P), np.nan), np.full(len(P), np.nan)
         block = np.arange(self.size) // 16
         cell = block[:, None] * (block[-1] + 1) + block[None, :]
-        for k, (m, a) in enumerate(zip(inliers, abs_)):
+        for k in range(len(P)):
+            m, a, _ = c.pose(k)
             if m.sum() < 10:
                 continue
+            ab_obs = c.renders.frame()[0]
             tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), self.cap)
             flat = np.minimum(np.linalg.norm(ab_obs[m] - a[m].mean(0), axis=1), self.cap)
             ratio[k] = 1.0 - tex.mean() / max(flat.mean(), 1e-6)
@@ -296,22 +328,23 @@ class FlipTest:
         """Compare ``pose_a`` (4, 4) with each of ``poses_b`` (M, 4, 4) on frame ``obs`` (Frame/Observation)."""
         P = np.concatenate([pose_a[None], np.asarray(poses_b, np.float64).reshape(-1, 4, 4)])
         c = self._prepare(model, obs, P)
-        inliers, abs_, ab_obs, obs_rgb, rend = c.inliers, c.ab, c.ab_obs, c.obs_rgb, c.rend_rgb
-        n = len(P)
+        ab_obs, obs_rgb = c.renders.frame()
+        inl_a, ab_a, rend_a = c.pose(0)
         out = []
-        for k in range(1, n):
-            both = inliers[0] & inliers[k]
-            dis = both & (np.linalg.norm(abs_[0] - abs_[k], axis=2) > self.disagree)
+        for k in range(1, len(P)):
+            inl_b, ab_b, rend_b = c.pose(k)
+            both = inl_a & inl_b
+            dis = both & (np.linalg.norm(ab_a - ab_b, axis=2) > self.disagree)
             nd = int(dis.sum())
             ea = eb = float("nan")
             if nd:
-                ea = float(np.minimum(np.linalg.norm(ab_obs[dis] - abs_[0][dis], axis=1), self.cap).mean())
-                eb = float(np.minimum(np.linalg.norm(ab_obs[dis] - abs_[k][dis], axis=1), self.cap).mean())
+                ea = float(np.minimum(np.linalg.norm(ab_obs[dis] - ab_a[dis], axis=1), self.cap).mean())
+                eb = float(np.minimum(np.linalg.norm(ab_obs[dis] - ab_b[dis], axis=1), self.cap).mean())
             # Second vote: each render through its own least-squares affine colour map (mixed light
             # colours, desaturation, exposure), compared in RGB where the two mapped renders differ.
             na, fa, fb = 0, float("nan"), float("nan")
             if both.sum() >= 30:
-                ma, mb = affine_colour(rend[0], obs_rgb, inliers[0]), affine_colour(rend[k], obs_rgb, inliers[k])
+                ma, mb = affine_colour(rend_a, obs_rgb, inl_a), affine_colour(rend_b, obs_rgb, inl_b)
                 dis2 = both & (np.linalg.norm(ma - mb, axis=2) > AFFINE_DISAGREE)
                 na = int(dis2.sum())
                 if na:
