@@ -10,6 +10,12 @@ shared YCB scan (moved into the YCB-Video frame, ``core.datasets.ycbv.ycbv_model
   scene's first frame (``refs`` = ``"other:ANGLE"``, the smaller angle of the two references),
   else from the first and last frames of the same scene (``refs`` = ``"same"``).
 
+``--masks track`` gives every case only frame 0's label mask, the later masks from the built-in tracker
+(``core/masks/``; a user with one clicked mask on a real video); the cases then also report ``mask_iou``, the
+mean IoU of the tracked masks with the labels. YCB-Video's labels are renders of the annotated poses, so they
+carry the annotation's error too: a mask that follows the real outline can lower ADD while fitting the frame
+better (``depth_fit_mm``).
+
 Per case: ``add_auc``, ``adds_auc`` (0-10 cm, SPEC section 7), ``register_s`` (frame 0),
 ``track_ms`` (median tracked frame, rebuild frames excluded), ``n_ambiguous`` (frames flagged
 ambiguous), ``refs``; model-based cases also ``depth_fit_mm`` / ``gt_depth_fit_mm``: the median
@@ -42,6 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cases", nargs="+", default=["model_based", "model_free"], choices=["model_based", "model_free"])
     p.add_argument("--max-ref-angle", type=float, default=95.0,
                    help="largest viewpoint angle (degrees) between another scene's references and this scene's frame 0")
+    p.add_argument("--masks", choices=["given", "track"], default="given",
+                   help="given: the label masks of every frame; track: only frame 0's, later ones from the mask tracker")
     add_dataclass_arguments(p, PoseSettings)
     add_dataclass_arguments(p, ModelSettings, prefix="sdf-")
 
@@ -115,7 +123,23 @@ def _case(seq, run_dir: Path, online, pose_settings, model_settings) -> dict:
     }
     if online.start == "model":
         out.update(annotation_check(seq, run_dir, online.model_path, pose_settings))
+    if online.masks == "track":
+        out["mask_iou"] = tracked_mask_iou(seq, run_dir)
     return out
+
+
+def tracked_mask_iou(seq, run_dir: Path) -> float | None:
+    """Mean IoU of the masks the run tracked (``RUN/masks/``) with the sequence's own masks on the same frames."""
+    from ..core.masks.base import mask_iou
+    from ..core.sequence import read_mask
+
+    ious = []
+    for i, name in enumerate(seq.names):
+        used = run_dir / "masks" / f"{name}.png"
+        truth = seq.frame(i).mask if used.is_file() else None
+        if truth is not None:
+            ious.append(mask_iou(read_mask(used), truth))
+    return float(np.mean(ious)) if ious else None
 
 
 def annotation_check(seq, run_dir: Path, model_path: str, pose_settings=None) -> dict:
@@ -201,12 +225,13 @@ def run(args: argparse.Namespace) -> int:
                     seq = YcbvSequence(scene, obj)
                     run_dir = out / scene.name / obj / case
                     if case == "model_based":
-                        online = OnlineSettings(start="model", model_path=str(model_path), track_only=True)
+                        online = OnlineSettings(start="model", model_path=str(model_path), track_only=True,
+                                                masks=args.masks)
                         refs = "none"
                     else:
                         seq.refs, refs = choose_refs(scene, [s for s in all_scenes if s != scene], obj, center,
                                                      args.max_ref_angle)
-                        online = OnlineSettings(start="refs")
+                        online = OnlineSettings(start="refs", masks=args.masks)
                     r = _case(seq, run_dir, online, pose_settings, model_settings)
                     r["refs"] = refs
                 except SequenceError as e:
@@ -217,6 +242,8 @@ def run(args: argparse.Namespace) -> int:
                 else:
                     fit = (f"  depth fit {r['depth_fit_mm']:.2f} mm (annotation {r['gt_depth_fit_mm']:.2f} mm)"
                            if r.get("depth_fit_mm") is not None and r.get("gt_depth_fit_mm") is not None else "")
+                    if r.get("mask_iou") is not None:
+                        fit += f", tracked masks IoU {r['mask_iou']:.3f} with the labels"
                     if r.get("colour_votes"):
                         cv = r["colour_votes"]
                         fit += (f", colours side with the estimate / annotation / neither on {cv['estimate']} / "
