@@ -212,6 +212,38 @@ def test_occluder_slack_keeps_the_near_side_of_a_curved_object_under_a_shifted_p
     assert kept[0][1] < 0.05, kept
 
 
+def test_an_arm_resting_on_the_object_is_cut_down_to_the_contact(rng):
+    """An arm of the object's own colour lies across it, its underside descending without a depth step from 6 cm
+    in front of the object to 2 mm above the surface it rests on. Per pixel only its part over 2 cm in front
+    reads as an occluder, so its last centimetres join the mask; grown along the arm's continuous surface from
+    where it is over 4 cm in front, the occluder takes every part of it over 1 cm in front, and the object
+    beside it stays."""
+    arm = bar(44, 60) & (YY <= 71)  # from the top edge to its end on the object (rows 45-75)
+    # 0.54 m down to row 45 (the object's top), then 2.2 mm a row to 0.598 m at row 71: no depth edge in the arm
+    ramp = (0.54 + 0.058 * np.clip((YY - 45) / 26.0, 0.0, 1.0)).astype(np.float32)
+
+    def frame(obj):
+        f = scene(obj, rng)
+        rgb, d = f.rgb.copy(), f.depth.copy()
+        stripes = ((XX // 4) % 2).astype(bool)
+        rgb[arm & stripes], rgb[arm & ~stripes] = (220, 190, 40), (200, 50, 40)  # the object's own two colours
+        d[arm] = ramp[arm] + rng.normal(0.0, 0.001, int(arm.sum()))
+        return Frame(rgb, d, K)
+
+    cut = {}
+    for grow in (0.0, 0.01):
+        tracker = ImageMaskTracker(MaskTrackerSettings(occluder_grow_margin=grow))
+        tracker.start(scene(ellipse(50, 60), rng), ellipse(50, 60))
+        for k in range(1, 4):
+            obj = ellipse(50 + 2 * k, 60)
+            m, _ = tracker.mask(frame(obj), obj, np.where(obj, 0.6, 0.0).astype(np.float32))
+        low = obj & arm & (ramp >= 0.58) & (ramp < 0.59)  # within 2 cm of the object, over 1 cm in front
+        assert low.sum() >= 64  # not vacuous: 5 rows of the 16 px arm
+        cut[grow] = ((m & low).sum() / low.sum(), mask_iou(m, obj & ~(arm & (ramp < 0.59))))
+    assert cut[0.0][0] > 0.5, cut  # per pixel the resting part of the arm is taken for the object
+    assert cut[0.01][0] < 0.1 and cut[0.01][1] > 0.9, cut
+
+
 def test_collapse_is_flagged_and_falls_back(rng):
     obj = ellipse(50, 60)
     tracker = ImageMaskTracker()

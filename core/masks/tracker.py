@@ -50,6 +50,8 @@ class MaskTrackerSettings:
     anchor_weight: float = field(default=0.8, metadata={"help": "weight of frame 0's object histogram, which never drifts, in the object model"})
     learn_rejected: float = field(default=1.0, metadata={"help": "pixels inside the prior but left out of the mask with colour log-odds below -this also teach the background (an occluder inside the projection); 0 = off"})
     occluder_margin: float = field(default=0.02, metadata={"help": "a reading this far (m) in front of the prior's rendered depth is an occluder (needs prior_depth)"})
+    occluder_grow_margin: float = field(default=0.01, metadata={"help": "an occluder far in front (occluder_grow_seed) also takes the depth-continuous surface joined to it that lies more than this (m) in front of the prior's nearest rendered depth: an arm resting on the object comes down to the object's surface without a depth step (0 = off)"})
+    occluder_grow_seed: float = field(default=0.04, metadata={"help": "readings this far (m) in front of the prior's nearest rendered depth seed the occluder's growth (occluder_grow_margin)"})
     occluder_slack_px: int = field(default=8, metadata={"help": "the occluder test compares with the nearest rendered depth within this radius (pixels): a prior a few pixels off puts the object's own near side in front of the rendered far side (0 = per pixel)"})
     margin_px: int = field(default=24, metadata={"help": "crop margin around the previous mask and the prior (pixels)"})
     band_px: int = field(default=20, metadata={"help": "width of the background band outside the mask that teaches the background colours"})
@@ -238,6 +240,12 @@ class ImageMaskTracker:
             pr = prior[y0:y1, x0:x1]
             near = _nearest_depth(pd, s.occluder_slack_px)
             front = pr & (d > 0) & (pd > 0) & (d < near - s.occluder_margin)
+            if s.occluder_grow_margin > 0:
+                # Seeded only where a reading is far in front: a prior a few mm off can put the object's own
+                # near side 2 cm in front of it, and growing from there would eat the object.
+                seeds = front & (d < near - s.occluder_grow_seed)
+                if seeds.any():
+                    front |= self._grow_occluder(seeds, d, pr & (d > 0) & (pd > 0) & (d < near - s.occluder_grow_margin))
             if prior_unseen is not None:
                 if np.shape(prior_unseen) != (h, w):
                     raise ValueError(f"prior_unseen: shape {np.shape(prior_unseen)} does not match the frame {(h, w)}")
@@ -358,6 +366,25 @@ class ImageMaskTracker:
         hits = np.bincount(labels[agree], minlength=n)
         hits[0] = 0
         return (hits >= 20)[labels] & unseen
+
+    def _grow_occluder(self, seeds: np.ndarray, d: np.ndarray, nearer: np.ndarray) -> np.ndarray:
+        """(h, w) bool: ``seeds`` (readings clearly in front of the object) and the pixels of ``nearer`` (readings
+        somewhat in front of it) on the same depth-continuous surface as a seed.
+
+        Where an arm rests on the object its surface descends to the object's without a depth step, so the last
+        centimetres of the arm are within ``occluder_margin`` of the object's depth yet plainly part of the arm.
+        """
+        cand = (seeds | nearer) & ~_depth_edges(d, self.settings.depth_edge)
+        n, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
+        if n <= 1:
+            return seeds
+        hit = np.zeros(n, bool)
+        hit[labels[seeds & cand]] = True
+        hit[0] = False
+        grown = (seeds | hit[labels]).astype(np.uint8)
+        # The pixels on the arm's own depth edges (where it steps down to the object beside it) are left out of
+        # the components; one pixel more takes them.
+        return (cv2.dilate(grown, np.ones((3, 3), np.uint8)) > 0) & (seeds | nearer)
 
     @staticmethod
     def _holes(u8: np.ndarray) -> np.ndarray:
