@@ -16,7 +16,9 @@ Per frame, on a crop around the previous mask and the prior (the predicted pose'
    more than ``occluder_margin`` in front of the rendered object surface are something between camera and
    object (a hand, a gripper finger) and are background whatever their colour; they also teach the
    background colours. "In front" of the nearest rendered depth within ``occluder_slack_px``: a prior a
-   few pixels off renders the object's receding side over its real near side. Not so in front of the
+   few pixels off renders the object's receding side over its real near side. A reading far in front
+   (``occluder_grow_seed``) also takes the rest of its depth-continuous surface down to ``occluder_grow_margin``
+   in front: an arm resting on the object descends to it without a depth step. Not so in front of the
    model's *unseen* surface (``prior_unseen``), which is a
    guess: there a reading on one depth-continuous surface with the seen, agreeing part is the object.
 5. the summed log-odds are thresholded, optionally refined by ``cv2.grabCut`` (its GMMs see colour

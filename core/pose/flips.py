@@ -308,11 +308,11 @@ class FlipTest:
         ratio, tstat = np.full(len(P), np.nan), np.full(len(P), np.nan)
         block = np.arange(self.size) // 16
         cell = block[:, None] * (block[-1] + 1) + block[None, :]
+        ab_obs = c.renders.frame()[0]
         for k in range(len(P)):
             m, a, _ = c.pose(k)
             if m.sum() < 10:
                 continue
-            ab_obs = c.renders.frame()[0]
             tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), self.cap)
             flat = np.minimum(np.linalg.norm(ab_obs[m] - a[m].mean(0), axis=1), self.cap)
             ratio[k] = 1.0 - tex.mean() / max(flat.mean(), 1e-6)
