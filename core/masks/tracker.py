@@ -241,13 +241,14 @@ class ImageMaskTracker:
             d, pd = frame.depth[y0:y1, x0:x1], prior_depth[y0:y1, x0:x1]
             pr = prior[y0:y1, x0:x1]
             near = _nearest_depth(pd, s.occluder_slack_px)
-            front = pr & (d > 0) & (pd > 0) & (d < near - s.occluder_margin)
+            both = pr & (d > 0) & (pd > 0)  # a reading and a rendered surface to compare it with
+            front = both & (d < near - s.occluder_margin)
             if s.occluder_grow_margin > 0:
                 # Seeded only where a reading is far in front: a prior a few mm off can put the object's own
                 # near side 2 cm in front of it, and growing from there would eat the object.
                 seeds = front & (d < near - s.occluder_grow_seed)
                 if seeds.any():
-                    front |= self._grow_occluder(seeds, d, pr & (d > 0) & (pd > 0) & (d < near - s.occluder_grow_margin))
+                    front |= self._grow_occluder(seeds, d, both & (d < near - s.occluder_grow_margin))
             if prior_unseen is not None:
                 if np.shape(prior_unseen) != (h, w):
                     raise ValueError(f"prior_unseen: shape {np.shape(prior_unseen)} does not match the frame {(h, w)}")
