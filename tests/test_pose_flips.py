@@ -12,7 +12,7 @@ from test_pose_scenes import BOX, H, TILTED, W, box_mesh, make_frame, pose_at
 
 from uapose.core.mesh import ObjectMesh
 from uapose.core.pose import PoseEstimator, PoseSettings
-from uapose.core.pose.flips import FlipTest, FlipVerdict, principal_flips
+from uapose.core.pose.flips import FlipTest, FlipVerdict, affine_colour, principal_flips
 from uapose.core.raster import get_rasterizer
 from uapose.core.se3 import geodesic_angle
 from uapose.core.sequence import Frame
@@ -165,6 +165,18 @@ def test_flip_verdict_votes_and_what_they_decide(errs, affine, votes, a, b):
     v = FlipVerdict(100, *errs, 100, *affine)
     assert v.votes(30, 3.0) == votes
     assert v.prefers_a(30, 3.0) is a and v.prefers_b(30, 3.0) is b
+
+
+def test_affine_colour_recovers_an_exact_colour_map_on_the_whole_crop_and_at_chosen_pixels():
+    rng = np.random.default_rng(3)
+    render = rng.uniform(0, 255, (20, 24, 3)).astype(np.float32)
+    M, offset = np.array([[0.9, 0.1, 0.0], [0.05, 1.1, -0.1], [0.0, 0.2, 0.7]]), np.array([12.0, -5.0, 30.0])
+    frame = render.astype(np.float64) @ M + offset  # the camera's colours: an affine map of the render's
+    inliers = rng.random((20, 24)) < 0.3
+    whole = affine_colour(render, frame, inliers)
+    assert whole.shape == render.shape and np.allclose(whole, frame, atol=1e-3)
+    at = np.flatnonzero(~inliers)[:50]  # pixels the fit never saw
+    assert np.allclose(affine_colour(render, frame, inliers, at), frame.reshape(-1, 3)[at], atol=1e-3)
 
 
 def test_flip_verdict_abstains_on_too_few_pixels():

@@ -43,12 +43,21 @@ AFFINE_DISAGREE = 20.0
 AFFINE_CAP = 80.0
 
 
-def affine_colour(render: np.ndarray, frame: np.ndarray, inliers: np.ndarray) -> np.ndarray:
-    """(H, W, 3) ``render`` (H, W, 3) through the affine colour map (3x3 + offset) that best maps it to
-    ``frame`` (H, W, 3) on the ``inliers`` (H, W) pixels, by least squares."""
+def affine_colour(render: np.ndarray, frame: np.ndarray, inliers: np.ndarray,
+                  at: np.ndarray | None = None) -> np.ndarray:
+    """``render`` (H, W, 3) through the affine colour map (3x3 + offset) that best maps it to ``frame``
+    (H, W, 3) on the ``inliers`` (H, W) pixels, by least squares: (H, W, 3), or (M, 3) at the flat pixel
+    indices ``at`` (M,) only."""
     X = np.concatenate([render[inliers], np.ones((int(inliers.sum()), 1), np.float32)], axis=1)
     W, *_ = np.linalg.lstsq(X.astype(np.float64), frame[inliers].astype(np.float64), rcond=None)
+    if at is not None:
+        return (render.reshape(-1, 3)[at] @ W[:3] + W[3]).astype(np.float32)
     return (render.reshape(-1, 3) @ W[:3] + W[3]).reshape(render.shape).astype(np.float32)
+
+
+def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(M,) Euclidean distances between the rows of ``a`` and ``b`` (M, C)."""
+    return np.sqrt(np.square(a - b).sum(axis=1))
 
 
 def principal_flips(mesh: ObjectMesh) -> np.ndarray:
@@ -330,25 +339,30 @@ class FlipTest:
         c = self._prepare(model, obs, P)
         ab_obs, obs_rgb = c.renders.frame()
         inl_a, ab_a, rend_a = c.pose(0)
+        flat_ab_obs, flat_obs_rgb = ab_obs.reshape(-1, 2), obs_rgb.reshape(-1, 3)
         out = []
         for k in range(1, len(P)):
             inl_b, ab_b, rend_b = c.pose(k)
-            both = inl_a & inl_b
-            dis = both & (np.linalg.norm(ab_a - ab_b, axis=2) > self.disagree)
+            # Only the pixels both renders explain can vote: work on those alone (flat indices, row-major,
+            # so every mean below runs over the same values in the same order as on the whole crop).
+            both = np.flatnonzero(inl_a & inl_b)
+            oab, aab, bab = flat_ab_obs[both], ab_a.reshape(-1, 2)[both], ab_b.reshape(-1, 2)[both]
+            dis = _distance(aab, bab) > self.disagree
             nd = int(dis.sum())
             ea = eb = float("nan")
             if nd:
-                ea = float(np.minimum(np.linalg.norm(ab_obs[dis] - ab_a[dis], axis=1), self.cap).mean())
-                eb = float(np.minimum(np.linalg.norm(ab_obs[dis] - ab_b[dis], axis=1), self.cap).mean())
+                ea = float(np.minimum(_distance(oab[dis], aab[dis]), self.cap).mean())
+                eb = float(np.minimum(_distance(oab[dis], bab[dis]), self.cap).mean())
             # Second vote: each render through its own least-squares affine colour map (mixed light
             # colours, desaturation, exposure), compared in RGB where the two mapped renders differ.
             na, fa, fb = 0, float("nan"), float("nan")
-            if both.sum() >= 30:
-                ma, mb = affine_colour(rend_a, obs_rgb, inl_a), affine_colour(rend_b, obs_rgb, inl_b)
-                dis2 = both & (np.linalg.norm(ma - mb, axis=2) > AFFINE_DISAGREE)
+            if both.size >= 30:
+                ma, mb = affine_colour(rend_a, obs_rgb, inl_a, both), affine_colour(rend_b, obs_rgb, inl_b, both)
+                dis2 = _distance(ma, mb) > AFFINE_DISAGREE
                 na = int(dis2.sum())
                 if na:
-                    fa = float(np.minimum(np.linalg.norm(obs_rgb[dis2] - ma[dis2], axis=1), AFFINE_CAP).mean())
-                    fb = float(np.minimum(np.linalg.norm(obs_rgb[dis2] - mb[dis2], axis=1), AFFINE_CAP).mean())
+                    orgb = flat_obs_rgb[both][dis2]
+                    fa = float(np.minimum(_distance(orgb, ma[dis2]), AFFINE_CAP).mean())
+                    fb = float(np.minimum(_distance(orgb, mb[dis2]), AFFINE_CAP).mean())
             out.append(FlipVerdict(nd, ea, eb, na, fa, fb))
         return out
