@@ -643,7 +643,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="results folder (report.md, results.json, plots, runs/, tasks/); a rerun skips finished tasks")
     p.add_argument("--quick", action="store_true",
                    help="mustard bottle + soup can, robot motion, full + baseline (+ the Open3D peers when installed)")
-    p.add_argument("--objects", nargs="+", default=None, help="YCB scans (default: the four shared scans)")
+    p.add_argument("--objects", nargs="+", default=None, help="YCB scans, with or without their number (003_cracker_box or cracker_box; default: the four shared scans)")
     p.add_argument("--motions", nargs="+", choices=MOTIONS, default=None, help="motions (default: robot hand)")
     p.add_argument("--variants", nargs="+", choices=VARIANTS + PEERS, default=None,
                    help="variants and peers (default: all six, and the two Open3D peers when open3d is installed)")
@@ -685,7 +685,7 @@ def collect(bp: BenchPlan, records: dict) -> dict:
 def run(args: argparse.Namespace) -> int:
     import os
 
-    from ..core.assets import REPO_ROOT, YCB_OBJECTS
+    from ..core.assets import REPO_ROOT, YCB_OBJECTS, ycb_name
     from ..core.peers import PeerSettings
     from ..core.batch import (ClusterSettings, TaskStore, estimate, finish, outcome_fields, run_tasks, status_text,
                               tqdm_progress)
@@ -698,7 +698,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     bench = dataclass_from_args(BenchSettings, args)
     cluster = dataclass_from_args(ClusterSettings, args)
-    objects = args.objects or (list(QUICK_OBJECTS) if args.quick else list(YCB_OBJECTS))
+    objects = [ycb_name(o) for o in args.objects] if args.objects else (
+        list(QUICK_OBJECTS) if args.quick else list(YCB_OBJECTS))
     motions = args.motions or (["robot"] if args.quick else list(MOTIONS))
     variants = args.variants or default_variants(args.quick, not args.no_peers)
     cache = (args.cache or (REPO_ROOT / ".cache" / "bench")).resolve()

@@ -23,6 +23,15 @@ def ycb_dir() -> Path:
     return shared_dir() / "assets" / "ycb"
 
 
+def ycb_name(name: str) -> str:
+    """The shared scan's folder name for ``name``, given with or without its YCB number
+    (``tomato_soup_can`` -> ``005_tomato_soup_can``); ``name`` itself when no scan matches."""
+    if (ycb_dir() / name).is_dir() or not ycb_dir().is_dir():
+        return name
+    hits = sorted(p.name for p in ycb_dir().iterdir() if p.is_dir() and p.name.split("_", 1)[-1] == name)
+    return hits[0] if len(hits) == 1 else name
+
+
 def ycb_mesh(name: str) -> Path:
     """Path of a shared YCB scan's OBJ, e.g. ``ycb_mesh("006_mustard_bottle")``; clear error if absent."""
     path = ycb_dir() / name / f"{name}.obj"

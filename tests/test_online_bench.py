@@ -45,6 +45,20 @@ def test_suite_seeds_fixed_per_sequence():
     assert len(set(full.values())) == 4
 
 
+def test_scan_names_may_leave_out_their_ycb_number(monkeypatch, tmp_path):
+    from uapose.core.assets import ycb_name
+
+    for name in ("005_tomato_soup_can", "006_mustard_bottle", "106_mustard_bottle_twin"):
+        (tmp_path / "assets" / "ycb" / name).mkdir(parents=True)
+    monkeypatch.setenv("UAPOSE_SHARED", str(tmp_path))
+    assert ycb_name("tomato_soup_can") == "005_tomato_soup_can"
+    assert ycb_name("005_tomato_soup_can") == "005_tomato_soup_can"
+    assert ycb_name("mustard_bottle_twin") == "106_mustard_bottle_twin"
+    assert ycb_name("banana") == "banana"  # no scan: left for ycb_mesh's error to name
+    (tmp_path / "assets" / "ycb" / "206_mustard_bottle").mkdir()
+    assert ycb_name("mustard_bottle") == "mustard_bottle"  # two scans match: never a guess
+
+
 def test_plan_keys_follow_content_and_settings(tmp_path):
     import dataclasses
 
