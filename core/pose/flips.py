@@ -55,11 +55,6 @@ def affine_colour(render: np.ndarray, frame: np.ndarray, inliers: np.ndarray,
     return (render.reshape(-1, 3) @ W[:3] + W[3]).reshape(render.shape).astype(np.float32)
 
 
-def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(M,) Euclidean distances between the rows of ``a`` and ``b`` (M, C)."""
-    return np.sqrt(np.square(a - b).sum(axis=1))
-
-
 def principal_flips(mesh: ObjectMesh) -> np.ndarray:
     """(3, 4, 4) object-frame rotations by 180 degrees about the principal axes through the centre.
 
@@ -169,7 +164,8 @@ class _CropRenders:
         # Geometry alone, seen or not: depth-agreeing pixels over the union of both masks.
         self.geometry = np.array([self.fits[k].sum() / max(1, (r.mask[k] | mask).sum()) for k in range(n)], float)
         self._frame: tuple[np.ndarray, np.ndarray] | None = None
-        self._poses: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._blurred: dict[int, np.ndarray] = {}
 
     def _smooth(self, x: np.ndarray) -> np.ndarray:
         import cv2
@@ -183,10 +179,9 @@ class _CropRenders:
                 self._frame = (_lab_ab(self._rgb, self._blur), self._smooth(self._rgb.astype(np.float32)))
         return self._frame
 
-    def pose(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def pose(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Render row ``k``'s ((H, W) bool inliers: seen rendered pixels that agree with the frame's depth, away
-        from the silhouette; (H, W, 2) a*b* of the white-balanced, blurred render; (H, W, 3) float32 blurred
-        render without white balance)."""
+        from the silhouette; (H, W, 2) a*b* of the white-balanced, blurred render)."""
         if k not in self._poses:
             import cv2
 
@@ -196,12 +191,19 @@ class _CropRenders:
                 # Blur mixes the black background into silhouette pixels: compare away from the edge.
                 inl &= cv2.erode(r.mask[k].astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2) > 0
                 rend = r.rgb[k].astype(np.float32)
-                blurred = self._smooth(rend)
                 if inl.sum() >= 10:
                     gain = (np.median(rgb[inl].astype(np.float32), 0) + 1.0) / (np.median(rend[inl], 0) + 1.0)
                     rend = rend * np.clip(gain, 0.25, 4.0)
-                self._poses[k] = (inl, _lab_ab(rend, self._blur), blurred)
+                self._poses[k] = (inl, _lab_ab(rend, self._blur))
         return self._poses[k]
+
+    def blurred(self, k: int) -> np.ndarray:
+        """(H, W, 3) float32 render of row ``k``, blurred, without white balance (the fitted colour map's input;
+        only :meth:`FlipTest.compare` asks for it)."""
+        if k not in self._blurred:
+            with _single_thread_cv2():
+                self._blurred[k] = self._smooth(self._r.rgb[k].astype(np.float32))
+        return self._blurred[k]
 
 
 @dataclass
@@ -217,9 +219,13 @@ class _Crop:
         """(N,) depth-agreeing pixels over the union of render and frame mask, seen and unseen alike."""
         return self.renders.geometry[self.rows]
 
-    def pose(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(inliers, a*b*, blurred render) of pose ``k`` (see :meth:`_CropRenders.pose`)."""
+    def pose(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(inliers, a*b*) of pose ``k`` (see :meth:`_CropRenders.pose`)."""
         return self.renders.pose(self.rows[k])
+
+    def blurred(self, k: int) -> np.ndarray:
+        """The blurred render of pose ``k`` (see :meth:`_CropRenders.blurred`)."""
+        return self.renders.blurred(self.rows[k])
 
     def take(self, rows: list[int]) -> "_Crop":
         """The crop of the poses ``rows`` (the first must be the pose the crop is centred on)."""
@@ -319,7 +325,7 @@ class FlipTest:
         cell = block[:, None] * (block[-1] + 1) + block[None, :]
         ab_obs = c.renders.frame()[0]
         for k in range(len(P)):
-            m, a, _ = c.pose(k)
+            m, a = c.pose(k)
             if m.sum() < 10:
                 continue
             tex = np.minimum(np.linalg.norm(ab_obs[m] - a[m], axis=1), self.cap)
@@ -338,31 +344,32 @@ class FlipTest:
         P = np.concatenate([pose_a[None], np.asarray(poses_b, np.float64).reshape(-1, 4, 4)])
         c = self._prepare(model, obs, P)
         ab_obs, obs_rgb = c.renders.frame()
-        inl_a, ab_a, rend_a = c.pose(0)
+        inl_a, ab_a = c.pose(0)
         flat_ab_obs, flat_obs_rgb = ab_obs.reshape(-1, 2), obs_rgb.reshape(-1, 3)
         out = []
         for k in range(1, len(P)):
-            inl_b, ab_b, rend_b = c.pose(k)
+            inl_b, ab_b = c.pose(k)
             # Only the pixels both renders explain can vote: work on those alone (flat indices, row-major,
             # so every mean below runs over the same values in the same order as on the whole crop).
             both = np.flatnonzero(inl_a & inl_b)
             oab, aab, bab = flat_ab_obs[both], ab_a.reshape(-1, 2)[both], ab_b.reshape(-1, 2)[both]
-            dis = _distance(aab, bab) > self.disagree
+            dis = np.linalg.norm(aab - bab, axis=1) > self.disagree
             nd = int(dis.sum())
             ea = eb = float("nan")
             if nd:
-                ea = float(np.minimum(_distance(oab[dis], aab[dis]), self.cap).mean())
-                eb = float(np.minimum(_distance(oab[dis], bab[dis]), self.cap).mean())
+                ea = float(np.minimum(np.linalg.norm(oab[dis] - aab[dis], axis=1), self.cap).mean())
+                eb = float(np.minimum(np.linalg.norm(oab[dis] - bab[dis], axis=1), self.cap).mean())
             # Second vote: each render through its own least-squares affine colour map (mixed light
             # colours, desaturation, exposure), compared in RGB where the two mapped renders differ.
             na, fa, fb = 0, float("nan"), float("nan")
             if both.size >= 30:
-                ma, mb = affine_colour(rend_a, obs_rgb, inl_a, both), affine_colour(rend_b, obs_rgb, inl_b, both)
-                dis2 = _distance(ma, mb) > AFFINE_DISAGREE
+                ma = affine_colour(c.blurred(0), obs_rgb, inl_a, both)
+                mb = affine_colour(c.blurred(k), obs_rgb, inl_b, both)
+                dis2 = np.linalg.norm(ma - mb, axis=1) > AFFINE_DISAGREE
                 na = int(dis2.sum())
                 if na:
                     orgb = flat_obs_rgb[both][dis2]
-                    fa = float(np.minimum(_distance(orgb, ma[dis2]), AFFINE_CAP).mean())
-                    fb = float(np.minimum(_distance(orgb, mb[dis2]), AFFINE_CAP).mean())
+                    fa = float(np.minimum(np.linalg.norm(orgb - ma[dis2], axis=1), AFFINE_CAP).mean())
+                    fb = float(np.minimum(np.linalg.norm(orgb - mb[dis2], axis=1), AFFINE_CAP).mean())
             out.append(FlipVerdict(nd, ea, eb, na, fa, fb))
         return out
