@@ -46,8 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
 
 
-def bench_one(path: str, s: BenchMasksSettings, tracker_settings) -> dict:
-    """Figures of one sequence (``TrackResult.summary`` plus the sequence's path)."""
+def bench_one(path: str, s: BenchMasksSettings, tracker_settings, prior_run: str | None = None) -> dict:
+    """Figures of one sequence (``TrackResult.summary`` plus the sequence's path); ``prior_run``: the RUN folder
+    of ``--prior run`` for this sequence."""
     from ..core.datasets import open_sequence
     from ..core.masks import make_mask_source
     from ..core.masks.evaluate import gt_prior_fn, run_prior_fn, track_sequence
@@ -62,7 +63,7 @@ def bench_one(path: str, s: BenchMasksSettings, tracker_settings) -> dict:
             raise SystemExit(f"bench-masks: {path}: --prior gt needs the ground-truth mesh (model/); use --prior none")
         prior = gt_prior_fn(load_mesh(model), s.perturb_mm, s.perturb_deg, s.seed)
     elif s.prior == "run":
-        prior = run_prior_fn(s.prior_run[s.seq.index(path)], list(seq.names))
+        prior = run_prior_fn(prior_run, list(seq.names))
     source = make_mask_source(s.source, tracker_settings)
     res = track_sequence((seq[i] for i in range(n)), source, prior, s.prior_depth)
     return {"seq": str(path), **res.summary()}
@@ -79,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
     ts = dataclass_from_args(MaskTrackerSettings, args, prefix="tracker-")
     rows = []
     print(f"{'sequence':50s} {'mean IoU':>9s} {'min IoU':>8s} {'collapses':>9s} {'median ms':>9s} {'p90 ms':>7s}")
-    for path in s.seq:
-        r = bench_one(path, s, ts)
+    for k, path in enumerate(s.seq):  # by position: one sequence may be listed once per run to compare
+        r = bench_one(path, s, ts, s.prior_run[k] if s.prior == "run" else None)
         rows.append(r)
         f = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
         print(f"{Path(path).name[:50]:50s} {f(r['mean_iou'], '9.3f')} {f(r['min_iou'], '8.3f')} {r['collapses']:9d} "

@@ -464,3 +464,23 @@ def test_a_runs_replayed_prior_is_where_its_loop_predicted_the_object(tmp_path):
     assert mask_iou(prior(frame(2)).mask, at(poses[1])) < 0.95  # the motion is visible in the mask
     assert mask_iou(prior(frame(3)).mask, at(poses[3])) > 0.99
     assert np.array_equal(prior(frame(4)).mask, at(poses[3]))  # frame 3 was not trusted: no extrapolation
+
+
+def test_bench_masks_pairs_each_sequence_with_its_own_prior_run(tmp_path, monkeypatch, capsys):
+    """``bench-masks --prior run``: the K-th ``--prior-run`` folder serves the K-th ``--seq``, also when one sequence
+    is listed twice to compare two runs on it (it used to look the folder up by the sequence's first position)."""
+    import uapose.core.masks.evaluate as evaluate
+    from uapose.cli import main
+
+    seq = str(_tiny_sequence(tmp_path / "seq"))
+    asked = []
+
+    def fake_run_prior_fn(run_dir, names, rasterizer=None):
+        asked.append(str(run_dir))
+        return lambda frame: None  # no prior: the tracker runs on the first mask alone
+
+    monkeypatch.setattr(evaluate, "run_prior_fn", fake_run_prior_fn)
+    runs = [str(tmp_path / "run_a"), str(tmp_path / "run_b")]
+    assert main(["bench-masks", "--seq", seq, seq, "--prior", "run", "--prior-run", *runs]) == 0
+    assert asked == runs
+    assert capsys.readouterr().out.count("seq ") == 2  # one row per listed sequence
