@@ -1,7 +1,7 @@
 """Which pose does the image's print favour: the dataset's annotation or a run's estimate? (docs/data.md)
 
 A one-off analysis for real YCB-Video frames, independent of the pose engine's own scores: the shared scan is
-rendered with its UV texture (``texture_map.png``, full resolution; the engine's renders use per-vertex colours)
+rendered with its UV texture (full resolution; the engine's renders use per-vertex colours)
 at poses on the straight path from the annotation (fraction 0) to the run's estimate (fraction 1), on to 1.5
 and back to -0.5, and each render's intensity edges are correlated (NCC of Sobel magnitudes, 1.5 px blur) with
 the frame's inside the label mask. The rasteriser only gives the visible face per pixel; the texture lookup is
@@ -21,7 +21,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import trimesh
 from scipy.spatial.transform import Rotation
 
 from uapose.core.assets import ycb_mesh
@@ -30,31 +29,29 @@ from uapose.core.datasets.ycbv import scan_to_ycbv
 from uapose.core.mesh import ObjectMesh
 from uapose.core.raster import get_rasterizer
 from uapose.core.run_folder import read_run_poses
+from uapose.render.assets import load_textured_mesh
 
 FRACTIONS = (-0.5, 0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
 
 
 class TexturedScan:
-    """The scan with its UV texture, in the YCB-Video object frame."""
+    """The scan with its UV texture (``render.assets.load_textured_mesh``, full size), in the YCB-Video frame."""
 
     def __init__(self, name: str) -> None:
-        path = ycb_mesh(name)
-        tm = trimesh.load(path, process=False)
+        tm = load_textured_mesh(ycb_mesh(name), max_texture=0)
         G = scan_to_ycbv(name)
-        self.V = np.asarray(tm.vertices) @ G[:3, :3].T + G[:3, 3]
-        self.F = np.asarray(tm.faces)
-        self.UV = np.asarray(tm.visual.uv)
-        self.texture = cv2.imread(str(path.parent / "texture_map.png"))  # BGR, as the frames are read here
+        self.V = tm.vertices @ G[:3, :3].T + G[:3, 3]
+        self.F, self.UV, self.texture = tm.faces, tm.uv, tm.texture  # (F, 3, 2) corner UVs, RGB texture
         self.mesh = ObjectMesh(self.V.astype(np.float32), self.F.astype(np.int32),
                                np.full((len(self.V), 3), 128, np.uint8))
         self.raster = get_rasterizer()
 
     def render(self, K: np.ndarray, T: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-        """(h, w, 3) uint8 BGR textured render and its (h, w) bool mask at pose T (4, 4)."""
+        """(h, w, 3) uint8 RGB textured render and its (h, w) bool mask at pose T (4, 4)."""
         fid = self.raster.render(self.mesh, K, T[None], h, w, maps=()).face_ids[0]
         ys, xs = np.nonzero(fid >= 0)
-        tri = self.F[fid[ys, xs]]
-        P = self.V[tri] @ T[:3, :3].T + T[:3, 3]                       # (n, 3, 3) camera coordinates
+        faces = fid[ys, xs]
+        P = self.V[self.F[faces]] @ T[:3, :3].T + T[:3, 3]            # (n, 3, 3) camera coordinates
         p = P @ K.T
         p = p[..., :2] / p[..., 2:3]
         a, e1, e2 = p[:, 0], p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
@@ -65,7 +62,7 @@ class TexturedScan:
         l2 = (e1[:, 0] * q[:, 1] - q[:, 0] * e1[:, 1]) / den
         lam = np.stack([1 - l1 - l2, l1, l2], 1) / P[..., 2]          # perspective-correct
         lam /= lam.sum(1, keepdims=True)
-        uv = (self.UV[tri] * lam[..., None]).sum(1)
+        uv = (self.UV[faces] * lam[..., None]).sum(1)
         th, tw = self.texture.shape[:2]
         img = np.zeros((h, w, 3), np.uint8)
         img[ys, xs] = self.texture[np.clip(((1 - uv[:, 1]) * th).astype(int), 0, th - 1),
@@ -73,8 +70,9 @@ class TexturedScan:
         return img, fid >= 0
 
 
-def edges(bgr: np.ndarray) -> np.ndarray:
-    g = cv2.GaussianBlur(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32), (0, 0), 1.5)
+def edges(rgb: np.ndarray) -> np.ndarray:
+    """(H, W) float32 Sobel magnitude of an (H, W, 3) uint8 RGB image's luma, blurred by 1.5 px first."""
+    g = cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32), (0, 0), 1.5)
     return np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
 
 
@@ -104,8 +102,7 @@ def main() -> None:
         G = f.pose
         D = np.linalg.inv(G) @ E
         rv = Rotation.from_matrix(D[:3, :3]).as_rotvec()
-        bgr = np.ascontiguousarray(f.rgb[..., ::-1])
-        fe = edges(bgr)
+        fe = edges(np.ascontiguousarray(f.rgb))
         h, w = f.mask.shape
         row = []
         for s in FRACTIONS:
