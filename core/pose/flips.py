@@ -48,8 +48,18 @@ def affine_colour(render: np.ndarray, frame: np.ndarray, inliers: np.ndarray,
     """``render`` (H, W, 3) through the affine colour map (3x3 + offset) that best maps it to ``frame``
     (H, W, 3) on the ``inliers`` (H, W) pixels, by least squares: (H, W, 3), or (M, 3) at the flat pixel
     indices ``at`` (M,) only."""
+    return _apply_affine(render, _fit_affine(render, frame, inliers), at)
+
+
+def _fit_affine(render: np.ndarray, frame: np.ndarray, inliers: np.ndarray) -> np.ndarray:
+    """(4, 3) float64 least-squares affine colour map from ``render`` to ``frame`` on ``inliers`` (rows: 3x3, offset)."""
     X = np.concatenate([render[inliers], np.ones((int(inliers.sum()), 1), np.float32)], axis=1)
     W, *_ = np.linalg.lstsq(X.astype(np.float64), frame[inliers].astype(np.float64), rcond=None)
+    return W
+
+
+def _apply_affine(render: np.ndarray, W: np.ndarray, at: np.ndarray | None = None) -> np.ndarray:
+    """``render`` (H, W, 3) through the (4, 3) map ``W``: (H, W, 3) float32, or (M, 3) at flat pixel indices ``at``."""
     if at is not None:
         return (render.reshape(-1, 3)[at] @ W[:3] + W[3]).astype(np.float32)
     return (render.reshape(-1, 3) @ W[:3] + W[3]).reshape(render.shape).astype(np.float32)
@@ -345,14 +355,15 @@ class FlipTest:
         c = self._prepare(model, obs, P)
         ab_obs, obs_rgb = c.renders.frame()
         inl_a, ab_a = c.pose(0)
-        flat_ab_obs, flat_obs_rgb = ab_obs.reshape(-1, 2), obs_rgb.reshape(-1, 3)
+        flat_ab_obs, flat_obs_rgb, flat_ab_a = ab_obs.reshape(-1, 2), obs_rgb.reshape(-1, 3), ab_a.reshape(-1, 2)
+        map_a = None  # pose a's colour map: fitted on its own inliers, the same for every rival
         out = []
         for k in range(1, len(P)):
             inl_b, ab_b = c.pose(k)
             # Only the pixels both renders explain can vote: work on those alone (flat indices, row-major,
             # so every mean below runs over the same values in the same order as on the whole crop).
             both = np.flatnonzero(inl_a & inl_b)
-            oab, aab, bab = flat_ab_obs[both], ab_a.reshape(-1, 2)[both], ab_b.reshape(-1, 2)[both]
+            oab, aab, bab = flat_ab_obs[both], flat_ab_a[both], ab_b.reshape(-1, 2)[both]
             dis = np.linalg.norm(aab - bab, axis=1) > self.disagree
             nd = int(dis.sum())
             ea = eb = float("nan")
@@ -363,7 +374,9 @@ class FlipTest:
             # colours, desaturation, exposure), compared in RGB where the two mapped renders differ.
             na, fa, fb = 0, float("nan"), float("nan")
             if both.size >= 30:
-                ma = affine_colour(c.blurred(0), obs_rgb, inl_a, both)
+                if map_a is None:
+                    map_a = _fit_affine(c.blurred(0), obs_rgb, inl_a)
+                ma = _apply_affine(c.blurred(0), map_a, both)
                 mb = affine_colour(c.blurred(k), obs_rgb, inl_b, both)
                 dis2 = np.linalg.norm(ma - mb, axis=1) > AFFINE_DISAGREE
                 na = int(dis2.sum())
