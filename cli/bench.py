@@ -96,6 +96,8 @@ class BenchSettings:
         "help": "SDF training steps per build (paper: 500; 200 halves the suite's time but its rebuilt models drift: cracker box hand ADD 75.5 vs 98.7)"})
     model_mc_resolution: int = field(default=96, metadata={"help": "marching-cubes resolution per build"})
     model_batch_rays: int = field(default=2048, metadata={"help": "rays per SDF step (paper: 2048)"})
+    model_seed: int = field(default=0, metadata={
+        "help": "seed of every SDF build (network init, ray sampling): another seed is another realisation of the same suite"})
     threads: int = field(default=2, metadata={"help": "torch threads (the machine's cores; others share them)"})
 
 
@@ -209,7 +211,7 @@ def model_settings_for(bench: BenchSettings):
     from ..core.model.build import ModelSettings
 
     return ModelSettings(steps=bench.model_steps, mc_resolution=bench.model_mc_resolution,
-                         batch_rays=bench.model_batch_rays)
+                         batch_rays=bench.model_batch_rays, seed=bench.model_seed)
 
 
 def initial_model_path(seq_name: str, model_settings, cache: Path, start: str = "refs") -> Path:

@@ -78,6 +78,11 @@ def test_plan_keys_follow_content_and_settings(tmp_path):
                  tmp_path / "c", tmp_path / "o", "given", False)
     changed = {t.kind for t, u in zip(a.tasks, other.tasks) if t.key != u.key}
     assert changed == {"model", "run"} and all(t.key == u.key for t, u in zip(a.tasks, other.tasks) if t.kind == "render")
+    # Another SDF seed likewise: its models and runs are another realisation, on the same renders.
+    seeded = plan(specs, ["full", "baseline"], dataclasses.replace(BenchSettings(), model_seed=1),
+                  tmp_path / "c", tmp_path / "o", "given", False)
+    plain = [t for t in a.tasks if t.kind != "peer"]
+    assert all((t.key == u.key) == (t.kind == "render") for t, u in zip(plain, seeded.tasks))
     # Another mask mode changes the runs, not the renders; each run's RUN folder carries its key.
     seg = plan(specs, ["full"], BenchSettings(), tmp_path / "c", tmp_path / "o", "first", False)
     assert seg.runs[("mustard_bottle_robot", "full")][0] != a.runs[("mustard_bottle_robot", "full")][0]
