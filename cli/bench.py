@@ -352,6 +352,9 @@ def results_markdown(results: dict) -> str:
              f"{results['bench']['frames']} frames each, {results['bench']['refs']} references, Kinect-like noise. "
              "AUC of ADD / ADD-S over 0-10 cm (x100), CD in cm; N_rebuild summed over the sequences. "
              "Every row below ran here, on these sequences; the paper's figures are in their own table at the end.", ""]
+    seed = results["bench"].get("model_seed", 0)
+    if seed:
+        lines += [f"SDF seed (`--model-seed`): **{seed}**: another realisation of the seed-0 suite on the same sequences.", ""]
     masks = results.get("masks", "given")
     if masks != "given":
         lines += [f"Masks: **{masks}** ({'only frame 0 given, the rest tracked' if masks == 'first' else 'segmenter-like, lost frames tracked'}); "

@@ -31,6 +31,8 @@ def test_aggregate_and_tables(tmp_path):
     paper = md.index("(paper, real YCBInEOAT, RTX 3090)")
     assert paper > md.index("| Ours (UA-Pose) |") and "[" not in md[:paper].replace("![", "")
     assert f"| UA-Pose, Table 2 / 4 | {PAPER['full']['add_auc']} |" in md[paper:]
+    assert "--model-seed" not in md  # the default seed goes unsaid; another one is named
+    assert "SDF seed (`--model-seed`): **2**" in results_markdown({**results, "bench": {"frames": 4, "refs": 2, "model_seed": 2}})
     write_results(tmp_path, results)
     back = json.loads((tmp_path / "results.json").read_text())
     assert back["variants"]["baseline"]["per_sequence"]["b"]["cd_cm"] is None
@@ -82,7 +84,7 @@ def test_plan_keys_follow_content_and_settings(tmp_path):
     seeded = plan(specs, ["full", "baseline"], dataclasses.replace(BenchSettings(), model_seed=1),
                   tmp_path / "c", tmp_path / "o", "given", False)
     plain = [t for t in a.tasks if t.kind != "peer"]
-    assert all((t.key == u.key) == (t.kind == "render") for t, u in zip(plain, seeded.tasks))
+    assert len(plain) == len(seeded.tasks) and all((t.key == u.key) == (t.kind == "render") for t, u in zip(plain, seeded.tasks))
     # Another mask mode changes the runs, not the renders; each run's RUN folder carries its key.
     seg = plan(specs, ["full"], BenchSettings(), tmp_path / "c", tmp_path / "o", "first", False)
     assert seg.runs[("mustard_bottle_robot", "full")][0] != a.runs[("mustard_bottle_robot", "full")][0]
