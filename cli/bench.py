@@ -242,29 +242,37 @@ def initial_model(seq: Path, model_settings, cache: Path, start: str = "refs"):
 # ------------------------------------------------------------------------------------------ one run
 
 
-def variant_run_settings(variant: str, model_settings, pose_settings=None, generated=None, **online):
+def variant_run_settings(variant: str, model_settings, pose_settings=None, generated=None, tracker=None, **online):
     """The :class:`RunSettings` of one bench variant (what :func:`run_variant` runs and the task key names);
-    ``generated``: the ``GeneratedSettings`` of a single-image start."""
+    ``generated``: the ``GeneratedSettings`` of a single-image start; ``tracker``: the mask tracker's
+    ``MaskTrackerSettings`` (default: its defaults)."""
     from ..core.online import variant_settings
     from ..core.online.settings import RunSettings
     from ..core.pose.settings import PoseSettings
 
-    parts = (variant_settings(variant, **online), pose_settings or PoseSettings(), model_settings)
-    return RunSettings(*parts) if generated is None else RunSettings(*parts, generated)
+    parts = {"online": variant_settings(variant, **online), "pose": pose_settings or PoseSettings(),
+             "model": model_settings}
+    if generated is not None:
+        parts["generated"] = generated
+    if tracker is not None:
+        parts["tracker"] = tracker
+    return RunSettings(**parts)
 
 
 def run_variant(seq: Path, run_dir: Path, variant: str, mesh, model_settings, pose_settings=None,
                 progress: bool = False, truth_masks: Path | None = None, generated=None, generated_start=None,
-                **online) -> dict:
+                tracker=None, **online) -> dict:
     """Run one variant over one sequence (initial model given) and score it.
 
     ``run_dir`` is the bench's own folder for this run: a previous run there is replaced. With
     ``truth_masks`` (the sequence with the true masks) the result has ``mask_iou`` too. A generated start
-    passes its ``GeneratedSettings`` (``generated``) and the prepared ``GeneratedStart`` instead of ``mesh``.
+    passes its ``GeneratedSettings`` (``generated``) and the prepared ``GeneratedStart`` instead of ``mesh``;
+    ``tracker``: the mask tracker's settings (``MaskTrackerSettings``) for frames without a mask.
     """
     from ..core.online import OnlineRunner
 
-    settings = variant_run_settings(variant, model_settings, pose_settings, generated=generated, **online)
+    settings = variant_run_settings(variant, model_settings, pose_settings, generated=generated, tracker=tracker,
+                                    **online)
     runner = OnlineRunner(seq, run_dir, settings, initial_model=mesh, existing="overwrite",
                           generated_start=generated_start)
     t = time.perf_counter()
@@ -343,6 +351,15 @@ def _f(x, nd=2) -> str:
     return "-" if x is None else f"{x:.{nd}f}"
 
 
+def non_default_tracker(tracker: dict) -> dict:
+    """{field: value} of the mask tracker settings in ``tracker`` (a ``MaskTrackerSettings`` dict) that differ
+    from the defaults."""
+    from ..core.masks.settings import MaskTrackerSettings
+
+    default = dataclasses.asdict(MaskTrackerSettings())
+    return {k: v for k, v in tracker.items() if k in default and default[k] != v}
+
+
 def results_markdown(results: dict) -> str:
     """The report a person reads (``DIR/report.md``): main and ablation tables, per sequence, the paper's own
     figures in a table of their own, plots, timings and which worker ran which task."""
@@ -356,6 +373,10 @@ def results_markdown(results: dict) -> str:
     if seed:
         lines += [f"SDF seed (`--model-seed`): **{seed}**: another realisation of the seed-0 suite on the same sequences.", ""]
     masks = results.get("masks", "given")
+    changed = non_default_tracker(results.get("tracker") or {})
+    if changed and masks != "given":
+        lines += ["Mask tracker settings changed from their defaults: "
+                  + ", ".join(f"`--tracker-{k.replace('_', '-')} {v}`" for k, v in changed.items()) + ".", ""]
     if masks != "given":
         lines += [f"Masks: **{masks}** ({'only frame 0 given, the rest tracked' if masks == 'first' else 'segmenter-like, lost frames tracked'}); "
                   "mask IoU = mean IoU of the masks the runs used after frame 0 against the rendered ground truth.", ""]
@@ -559,8 +580,10 @@ def model_task(rendered: dict, bench: dict, cache: str, masks: str, seed: int) -
 
 
 def variant_task(prepared: dict, run_dir: str, variant: str, bench: dict, masks: str, background_rebuild: bool,
-                 peer: dict | None = None) -> dict:
-    """Task: one variant (ours or a peer, with its ``PeerSettings`` as a dict) over one sequence, scored."""
+                 peer: dict | None = None, tracker: dict | None = None) -> dict:
+    """Task: one variant (ours or a peer, with its ``PeerSettings`` as a dict) over one sequence, scored;
+    ``tracker``: the mask tracker's ``MaskTrackerSettings`` as a dict (default: its defaults)."""
+    from ..core.masks.settings import MaskTrackerSettings
     from ..core.mesh import load_mesh
 
     truth = Path(prepared["seq"]) if masks != "given" else None
@@ -576,7 +599,8 @@ def variant_task(prepared: dict, run_dir: str, variant: str, bench: dict, masks:
         return out
     mesh = load_mesh(prepared["model"])
     return run_variant(seq, Path(run_dir), variant, mesh, model_settings_for(BenchSettings(**bench)), truth_masks=truth,
-                       background_rebuild=background_rebuild, masks=RUN_MASKS[masks])
+                       tracker=MaskTrackerSettings(**(tracker or {})), background_rebuild=background_rebuild,
+                       masks=RUN_MASKS[masks])
 
 
 @dataclass
@@ -602,14 +626,18 @@ def render_task_of(spec: SeqSpec, bench: BenchSettings, cache: Path):
 
 
 def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache: Path, out: Path, masks: str,
-         background_rebuild: bool, peer_settings=None) -> BenchPlan:
-    """One render and one model task per sequence, one task per (sequence, variant), keyed by content and settings."""
+         background_rebuild: bool, peer_settings=None, tracker_settings=None) -> BenchPlan:
+    """One render and one model task per sequence, one task per (sequence, variant), keyed by content and settings
+    (``tracker_settings``: the mask tracker's ``MaskTrackerSettings`` for ``masks`` first / segmenter)."""
     from ..core.batch import Task
+    from ..core.masks.settings import MaskTrackerSettings
     from ..core.peers import PEER_VERSION, PeerSettings
 
     tasks, runs = [], {}
     bench_d = dataclasses.asdict(bench)
     peer_d = dataclasses.asdict(peer_settings or PeerSettings())
+    tracker = tracker_settings or MaskTrackerSettings()
+    tracker_d = dataclasses.asdict(tracker)
     ms = model_settings_for(bench)
     for spec in specs:
         render, seq_name = render_task_of(spec, bench, cache)
@@ -622,7 +650,8 @@ def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache:
                           deps={"rendered": render_key}, threads=bench.threads, priority=2))
         for v in variants:
             what = ({"peer": v, "version": PEER_VERSION, "settings": peer_d} if v in PEERS else
-                    variant_run_settings(v, ms, background_rebuild=background_rebuild, masks=RUN_MASKS[masks]).to_dict())
+                    variant_run_settings(v, ms, tracker=tracker, background_rebuild=background_rebuild,
+                                         masks=RUN_MASKS[masks]).to_dict())
             key = _digest({"seq": seq_name, "model": None if v in PEERS else model_path.name, "run": what,
                            "masks": masks, "threads": bench.threads})  # the peers build their own models
             run_dir = out / "runs" / spec.name / f"{v}-{key}"
@@ -630,7 +659,8 @@ def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache:
             runs[(spec.name, v)] = (tkey, run_dir)
             tasks.append(Task(tkey, f"{spec.name} / {v}", "peer" if v in PEERS else "run", variant_task,
                               {"run_dir": str(run_dir), "variant": v, "bench": bench_d, "masks": masks,
-                               "background_rebuild": background_rebuild, **({"peer": peer_d} if v in PEERS else {})},
+                               "background_rebuild": background_rebuild,
+                               **({"peer": peer_d} if v in PEERS else {"tracker": tracker_d})},
                               deps={"prepared": model_key},
                               threads=bench.threads, priority=1 if v in MAIN_TABLE else 0))
     return BenchPlan(tasks, runs, [s.name for s in specs])
@@ -641,6 +671,7 @@ def plan(specs: list[SeqSpec], variants: list[str], bench: BenchSettings, cache:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..core.batch import ClusterSettings
+    from ..core.masks.settings import MaskTrackerSettings
     from ..core.peers import PeerSettings
     from ._settings import add_dataclass_arguments
 
@@ -668,6 +699,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_dataclass_arguments(p, BenchSettings)
     add_dataclass_arguments(p, ClusterSettings)
     add_dataclass_arguments(p, PeerSettings, prefix="peer-")
+    add_dataclass_arguments(p, MaskTrackerSettings, prefix="tracker-")
 
 
 def default_variants(quick: bool, peers: bool) -> list[str]:
@@ -691,6 +723,7 @@ def run(args: argparse.Namespace) -> int:
     import os
 
     from ..core.assets import REPO_ROOT, YCB_OBJECTS, ycb_name
+    from ..core.masks.settings import MaskTrackerSettings
     from ..core.peers import PeerSettings
     from ..core.batch import (ClusterSettings, TaskStore, estimate, finish, outcome_fields, run_tasks, status_text,
                               tqdm_progress)
@@ -715,12 +748,14 @@ def run(args: argparse.Namespace) -> int:
         from .bench_generated import run_generated
 
         return run_generated(args, bench, specs, cache, out)
+    tracker = dataclass_from_args(MaskTrackerSettings, args, prefix="tracker-")
     bp = plan(specs, variants, bench, cache, out, args.masks, bool(args.background_rebuild),
-              dataclass_from_args(PeerSettings, args, prefix="peer-"))
+              dataclass_from_args(PeerSettings, args, prefix="peer-"), tracker)
     print(f"bench: {len(specs)} sequences x {len(variants)} variants ({', '.join(variants)}), "
           f"{bench.frames} frames each; {len(bp.tasks)} tasks; results -> {out}", flush=True)
 
     results = {"quick": bool(args.quick), "bench": dataclasses.asdict(bench), "variants_run": variants,
+               "tracker": dataclasses.asdict(tracker),
                "masks": args.masks, "background_rebuild": bool(args.background_rebuild), "sequences": bp.sequences,
                "machine": {"cpu_count": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
                            "python": platform.python_version(), "platform": platform.platform()},

@@ -37,6 +37,7 @@ import numpy as np
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..core.masks.settings import MaskTrackerSettings
     from ..core.model.settings import ModelSettings
     from ..core.pose.settings import PoseSettings
     from ._settings import add_dataclass_arguments
@@ -52,6 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="given: the label masks of every frame; track: only frame 0's, later ones from the mask tracker")
     add_dataclass_arguments(p, PoseSettings)
     add_dataclass_arguments(p, ModelSettings, prefix="sdf-")
+    add_dataclass_arguments(p, MaskTrackerSettings, prefix="tracker-")
 
 
 def viewpoint(T: np.ndarray, center: np.ndarray) -> np.ndarray:
@@ -107,11 +109,12 @@ def choose_refs(scene: Path, others: list[Path], obj: str, center: np.ndarray, m
     return FrameList(views, scene, label=f"{scene}:{views[0].name},{views[1].name}"), "same"
 
 
-def _case(seq, run_dir: Path, online, pose_settings, model_settings) -> dict:
+def _case(seq, run_dir: Path, online, pose_settings, model_settings, tracker_settings=None) -> dict:
     from ..core.evaluation import evaluate_run
     from ..core.online import OnlineRunner
 
-    runner = OnlineRunner(seq, run_dir, online, pose_settings, model_settings, existing="overwrite")
+    runner = OnlineRunner(seq, run_dir, online, pose_settings, model_settings, existing="overwrite",
+                          tracker_settings=tracker_settings)
     summary = runner.run(progress=False)
     r = evaluate_run(seq, run_dir)
     t = summary.get("timings", {})
@@ -189,6 +192,7 @@ def annotation_check(seq, run_dir: Path, model_path: str, pose_settings=None) ->
 def run(args: argparse.Namespace) -> int:
     from ..core.datasets.ycbv import YCBV_CLASSES, YcbvSequence, read_meta, ycbv_model
     from ..core.mesh import load_mesh
+    from ..core.masks.settings import MaskTrackerSettings
     from ..core.model.settings import ModelSettings
     from ..core.online.settings import OnlineSettings
     from ..core.pose.settings import PoseSettings
@@ -204,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--data: {args.data} holds no YCB-Video scene folders (NNNNNN-meta.mat files)")
     pose_settings = dataclass_from_args(PoseSettings, args)
     model_settings = dataclass_from_args(ModelSettings, args, prefix="sdf-")
+    tracker_settings = dataclass_from_args(MaskTrackerSettings, args, prefix="tracker-")
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="uapose_bench_real_"))
     results: dict[str, dict] = {}
     t_start = time.perf_counter()
@@ -232,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
                         seq.refs, refs = choose_refs(scene, [s for s in all_scenes if s != scene], obj, center,
                                                      args.max_ref_angle)
                         online = OnlineSettings(start="refs", masks=args.masks)
-                    r = _case(seq, run_dir, online, pose_settings, model_settings)
+                    r = _case(seq, run_dir, online, pose_settings, model_settings, tracker_settings)
                     r["refs"] = refs
                 except SequenceError as e:
                     r = {"error": str(e)}

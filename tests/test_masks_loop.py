@@ -105,3 +105,31 @@ def test_the_mask_prior_is_rendered_where_the_object_is_predicted_to_be(first_ma
     # From frame 3 on the last two poses give a velocity (frame 1's start is frame 0's pose, alone).
     for i in range(3, len(gt)):
         assert deg(used[i - 1], gt[i]) < 0.5 * deg(gt[i - 1], gt[i]), i
+
+
+def test_the_runs_tracker_settings_reach_the_tracker(first_mask_only, tmp_path):
+    """``uapose run --tracker-collapse-ratio R`` is the tracker's: with R just above 1 every area change in one
+    frame counts as a collapse (the default 3 lets the same frames pass, test above), and the summary records it."""
+    import argparse
+    import json
+
+    from uapose.cli import run as run_cli
+    from uapose.core.errors import UserError
+
+    root, _, _ = first_mask_only
+    parser = argparse.ArgumentParser()
+    run_cli.add_arguments(parser)
+    args = parser.parse_args(["--seq", str(root), "--out", str(tmp_path / "run"), "--no-completion",
+                              "--tracker-collapse-ratio", "1.0001"])
+    settings = run_cli.settings_from_args(args)
+    assert settings.tracker.collapse_ratio == 1.0001
+    model, pose = _fast_settings()
+    settings.model, settings.pose = model, pose
+    OnlineRunner(root, tmp_path / "run", settings).run(progress=False)
+    rows = _rows(tmp_path / "run")
+    assert [r["mask_source"] for r in rows[1:]] == ["tracker+collapsed"] * 5
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["settings"]["tracker"]["collapse_ratio"] == 1.0001
+    bad = parser.parse_args(["--seq", str(root), "--out", str(tmp_path / "bad"), "--tracker-collapse-ratio", "0.5"])
+    with pytest.raises(UserError, match="collapse_ratio"):
+        run_cli.settings_from_args(bad)

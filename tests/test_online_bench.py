@@ -33,6 +33,9 @@ def test_aggregate_and_tables(tmp_path):
     assert f"| UA-Pose, Table 2 / 4 | {PAPER['full']['add_auc']} |" in md[paper:]
     assert "--model-seed" not in md  # the default seed goes unsaid; another one is named
     assert "SDF seed (`--model-seed`): **2**" in results_markdown({**results, "bench": {"frames": 4, "refs": 2, "model_seed": 2}})
+    assert "--tracker-" not in md  # default tracker settings go unsaid; changed ones are named with their flags
+    tuned = results_markdown({**results, "masks": "first", "tracker": {"occluder_margin": 0.015, "luma_bins": 8}})
+    assert "`--tracker-occluder-margin 0.015`" in tuned and "luma-bins" not in tuned
     write_results(tmp_path, results)
     back = json.loads((tmp_path / "results.json").read_text())
     assert back["variants"]["baseline"]["per_sequence"]["b"]["cd_cm"] is None
@@ -85,6 +88,15 @@ def test_plan_keys_follow_content_and_settings(tmp_path):
                   tmp_path / "c", tmp_path / "o", "given", False)
     plain = [t for t in a.tasks if t.kind != "peer"]
     assert len(plain) == len(seeded.tasks) and all((t.key == u.key) == (t.kind == "render") for t, u in zip(plain, seeded.tasks))
+    # Other mask tracker settings change only our runs (the peers have no tracker), never renders or models.
+    from uapose.core.masks.settings import MaskTrackerSettings
+
+    tuned = plan(specs, ["full", "baseline", "o3d_model"], BenchSettings(), tmp_path / "c", tmp_path / "o", "first",
+                 False, tracker_settings=MaskTrackerSettings(occluder_margin=0.015))
+    first = plan(specs, ["full", "baseline", "o3d_model"], BenchSettings(), tmp_path / "c", tmp_path / "o", "first", False)
+    assert len(tuned.tasks) == len(first.tasks)
+    assert {t.kind for t, u in zip(first.tasks, tuned.tasks) if t.key != u.key} == {"run"}
+    assert all(t.kwargs["tracker"]["occluder_margin"] == 0.015 for t in tuned.tasks if t.kind == "run")
     # Another mask mode changes the runs, not the renders; each run's RUN folder carries its key.
     seg = plan(specs, ["full"], BenchSettings(), tmp_path / "c", tmp_path / "o", "first", False)
     assert seg.runs[("mustard_bottle_robot", "full")][0] != a.runs[("mustard_bottle_robot", "full")][0]

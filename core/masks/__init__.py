@@ -11,7 +11,8 @@
 
 from .base import MaskInfo, MaskSource, check_first_mask, mask_iou
 from .prior import Prior, PriorMaskSource, render_prior
-from .tracker import ImageMaskTracker, MaskTrackerSettings
+from .settings import MaskTrackerSettings
+from .tracker import ImageMaskTracker
 
 SOURCES = ("tracker", "prior", "sam2")
 

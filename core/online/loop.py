@@ -337,6 +337,7 @@ class OnlineRunner:
         existing: what to do with a non-empty RUN folder: "refuse" (RunFolderError), "overwrite"
             (remove the previous run's files first) or "resume" (continue after its last complete frame).
         generated_settings: ``core.generated.GeneratedSettings`` of a generated start (in ``RunSettings``).
+        tracker_settings: ``core.masks.MaskTrackerSettings`` of the built-in mask tracker (in ``RunSettings``).
         generated_start: a ``core.generated.GeneratedStart`` already prepared for this sequence (the bench
             shares one between the full method and the baseline); None prepares it in :meth:`prepare`.
     """
@@ -345,15 +346,20 @@ class OnlineRunner:
                  pose_settings=None, model_settings=None, *, initial_model: ObjectMesh | None = None,
                  builder: Builder | None = None, estimator_factory: Callable | None = None, rasterizer=None,
                  on_progress: Callable[[str, float], None] | None = None, existing: str = "refuse",
-                 generated_settings=None, generated_start=None) -> None:
+                 generated_settings=None, generated_start=None, tracker_settings=None) -> None:
         if isinstance(settings, RunSettings):
-            generated_settings = settings.generated
+            generated_settings, tracker_settings = settings.generated, settings.tracker
             settings, pose_settings, model_settings = settings.online, settings.pose, settings.model
         if generated_settings is None:
             from ..generated.settings import GeneratedSettings
 
             generated_settings = GeneratedSettings()
         self.generated_settings = generated_settings
+        if tracker_settings is None:
+            from ..masks.settings import MaskTrackerSettings
+
+            tracker_settings = MaskTrackerSettings()
+        self.tracker_settings = tracker_settings
         self._generated_start = generated_start
         self.settings = settings or OnlineSettings()
         # A path, or a sequence already opened by core.datasets.open_sequence (any format).
@@ -463,7 +469,8 @@ class OnlineRunner:
         free = {"max_frames", "on_bad_frame", "background_rebuild"}
         recorded = summary.get("settings", {})
         mine = {"online": self.settings.to_dict(), "pose": _settings_dict(self.pose_settings),
-                "model": _settings_dict(self.model_settings), "generated": _settings_dict(self.generated_settings)}
+                "model": _settings_dict(self.model_settings), "generated": _settings_dict(self.generated_settings),
+                "tracker": _settings_dict(self.tracker_settings)}
         diff = []
         for part, values in mine.items():
             rec = recorded.get(part)
@@ -848,7 +855,7 @@ class OnlineRunner:
             from ..masks import make_mask_source
 
             s = self.settings
-            self._masks = make_mask_source(s.mask_source, sam2_checkpoint=s.sam2_checkpoint,
+            self._masks = make_mask_source(s.mask_source, self.tracker_settings, sam2_checkpoint=s.sam2_checkpoint,
                                            sam2_config=s.sam2_config, sam2_device=s.sam2_device)
             self._masks.start(self._mask_anchor, self._mask_anchor.mask)
             self._masks_tracking = True
@@ -1097,6 +1104,7 @@ class OnlineRunner:
                 "augmented_per_build": [{k: v for k, v in a.items() if k != "overlap"} for a in self.augmented_kept]},
             "settings": {"online": self.settings.to_dict(), "pose": _settings_dict(self.pose_settings),
                          "model": _settings_dict(self.model_settings),
+                         "tracker": _settings_dict(self.tracker_settings),
                          **({"generated": _settings_dict(self.generated_settings)}
                             if self.settings.start == "generated" else {})},
             "timings": {

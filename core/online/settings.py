@@ -2,7 +2,8 @@
 
 :class:`OnlineSettings` is flat, so that ``cli/_settings.py`` turns each field into a ``--flag``; the
 pose engine (:class:`~uapose.core.pose.PoseSettings`) and the model builder (``ModelSettings``) keep
-their own settings. :class:`RunSettings` nests the three (``RunSettings(online, pose, model)``): the CLI,
+their own settings. :class:`RunSettings` nests them with the single-image start's and the mask tracker's settings
+(``RunSettings(online, pose, model, generated, tracker)``): the CLI,
 the add-on and the bench build one and hand it to ``OnlineRunner``; its fields' metadata say which flag
 prefix each part gets (``--sdf-steps``), and which pose flags are renamed because an input flag took the
 name (``--depth-scale`` is the depth unit; the pose engine's Huber scale is ``--pose-depth-scale``). The defaults are the paper's: T_geo = 10 degrees, T_conf = 0.5,
@@ -166,12 +167,19 @@ def _generated_settings():
     return GeneratedSettings()
 
 
-PARTS = ("online", "pose", "model", "generated")
+def _tracker_settings():
+    from ..masks.settings import MaskTrackerSettings
+
+    return MaskTrackerSettings()
+
+
+PARTS = ("online", "pose", "model", "generated", "tracker")
 
 
 @dataclass
 class RunSettings:
-    """Everything one run needs, nested: the loop, the pose engine, the model builder and the single-image start.
+    """Everything one run needs, nested: the loop, the pose engine, the model builder, the single-image start
+    and the built-in mask tracker.
 
     Built once by the CLI (``cli/_settings.dataclass_from_args(RunSettings, args)``), the add-on and the
     bench, and handed to ``OnlineRunner``. ``settings["online"]`` etc. also work (the add-on's older dict).
@@ -186,6 +194,9 @@ class RunSettings:
         "help": "the SDF model builder (core.model.settings.ModelSettings)", "prefix": "sdf-"})
     generated: "object" = field(default_factory=_generated_settings, metadata={
         "help": "the single-image start (core.generated.settings.GeneratedSettings)", "prefix": ""})
+    tracker: "object" = field(default_factory=_tracker_settings, metadata={
+        "help": "the built-in mask tracker of frames without a mask (core.masks.settings.MaskTrackerSettings)",
+        "prefix": "tracker-"})
 
     def __post_init__(self) -> None:
         if self.online.start == "generated" and not (self.generated.generated_mesh and self.generated.reference_image):
@@ -193,12 +204,14 @@ class RunSettings:
 
     @staticmethod
     def field_classes() -> dict:
-        """{field name: dataclass} of the three parts (the annotations above are loose to keep imports light)."""
+        """{field name: dataclass} of the parts (the annotations above are loose to keep imports light)."""
         from ..generated.settings import GeneratedSettings
+        from ..masks.settings import MaskTrackerSettings
         from ..model.settings import ModelSettings
         from ..pose.settings import PoseSettings
 
-        return {"online": OnlineSettings, "pose": PoseSettings, "model": ModelSettings, "generated": GeneratedSettings}
+        return {"online": OnlineSettings, "pose": PoseSettings, "model": ModelSettings, "generated": GeneratedSettings,
+                "tracker": MaskTrackerSettings}
 
     def __getitem__(self, key: str):
         if key not in PARTS:
