@@ -98,7 +98,9 @@ def test_the_mask_prior_is_rendered_where_the_object_is_predicted_to_be(first_ma
 
     monkeypatch.setattr(masks, "render_prior", spy)
     model, pose = _fast_settings()
-    OnlineRunner(root, tmp_path / "run", OnlineSettings(masks="track", no_completion=True), pose, model).run(progress=False)
+    # (no second look: it renders a second prior on frames without a motion prediction, test below)
+    OnlineRunner(root, tmp_path / "run", OnlineSettings(masks="track", no_completion=True, second_look_iou=0.0), pose,
+                 model).run(progress=False)
     gt = Sequence(root).gt_poses()
     assert len(used) == len(gt) - 1  # one prior per tracked frame
     deg = lambda a, b: float(np.degrees(geodesic_angle(a[None, :3, :3], b[None, :3, :3]))[0])
@@ -133,3 +135,63 @@ def test_the_runs_tracker_settings_reach_the_tracker(first_mask_only, tmp_path):
     bad = parser.parse_args(["--seq", str(root), "--out", str(tmp_path / "bad"), "--tracker-collapse-ratio", "0.5"])
     with pytest.raises(UserError, match="collapse_ratio"):
         run_cli.settings_from_args(bad)
+
+
+def test_revise_equals_a_first_call_with_the_other_prior(first_mask_only):
+    """``ImageMaskTracker.revise`` = the frame's mask as if ``mask`` had been given the second prior: the same mask
+    as a fresh tracker's, and the same state after it (the next frame's mask agrees too)."""
+    from uapose.core.masks import ImageMaskTracker, render_prior
+    from uapose.core.raster import get_rasterizer
+    from uapose.core.sequence import Sequence
+
+    root, _, mesh = first_mask_only
+    seq, ras = Sequence(root), get_rasterizer()
+    gt = seq.gt_poses()
+    f0, f1, f2 = seq[0], seq[1], seq[2]
+    off = gt[0].copy()
+    off[:3, 3] += [0.02, 0.0, 0.0]
+    a, b = ImageMaskTracker(), ImageMaskTracker()
+    with pytest.raises(RuntimeError, match="revise"):
+        a.revise(f1)
+    a.start(f0, f0.mask)
+    b.start(f0, f0.mask)
+    a.mask(f1, *render_prior(mesh, f1.K, off, *f1.depth.shape, ras))
+    at = render_prior(mesh, f1.K, gt[1], *f1.depth.shape, ras)
+    revised, _ = a.revise(f1, *at)
+    fresh, _ = b.mask(f1, *at)
+    assert np.array_equal(revised, fresh)
+    nxt = render_prior(mesh, f2.K, gt[2], *f2.depth.shape, ras)
+    assert np.array_equal(a.mask(f2, *nxt)[0], b.mask(f2, *nxt)[0])
+
+
+def test_second_look_where_no_motion_is_known(tmp_path):
+    """Frame 1 has no motion prediction: its prior sits at frame 0's pose while the object moved 5 cm (about 15 px
+    here). The second look refines the pose on the first mask, makes the mask again there and starts the pose
+    step from that pose: frame 1's pose is nearer the truth than without it. Later frames have a prediction
+    (constant velocity) and get no second look."""
+    import json
+
+    from test_online_e2e import _render_sequence
+
+    from uapose.core.sequence import Sequence
+
+    mesh = load_mesh(demo_mesh())
+    root = tmp_path / "seq"
+    _render_sequence(root, mesh, ref_degs=(-15, 15), frame_degs=[0, 0, 0, 0],
+                     frame_shifts=[[0.05 * k, 0.0, 0.0] for k in range(4)])
+    for p in sorted((root / "masks").glob("*.png"))[1:]:
+        p.unlink()
+    gt = Sequence(root).gt_poses()
+    errors = {}
+    for iou in (0.0, 0.9):
+        model, pose = _fast_settings()
+        run = tmp_path / f"run{iou}"
+        OnlineRunner(root, run, OnlineSettings(masks="track", no_completion=True, second_look_iou=iou), pose,
+                     model).run(progress=False)
+        rows = _rows(run)
+        looks = [r["mask_source"].endswith("+second_look") for r in rows]
+        assert looks == ([False, True, False, False] if iou else [False] * 4)
+        assert json.loads((run / "summary.json").read_text())["masks"]["second_look"] == ([1] if iou else [])
+        p1 = np.loadtxt(run / "poses" / f"{rows[1]['name']}.txt")
+        errors[iou] = float(np.linalg.norm(p1[:3, 3] - gt[1][:3, 3]))
+    assert errors[0.9] < 0.7 * errors[0.0], errors

@@ -31,7 +31,9 @@ def _pose(mesh, deg):
     return make_transform(R, np.array([0, 0, 0.5]) - R @ mesh.center)
 
 
-def _render_sequence(root, mesh, ref_degs, frame_degs):
+def _render_sequence(root, mesh, ref_degs, frame_degs, frame_shifts=None):
+    """References and frames of ``mesh`` turned by the given degrees; ``frame_shifts``: (3,) metres added to each
+    frame's translation (camera frame)."""
     from uapose.core.raster import get_rasterizer
 
     ras = get_rasterizer()
@@ -43,6 +45,8 @@ def _render_sequence(root, mesh, ref_degs, frame_degs):
     mesh.save_ply(root / "model" / "gt.ply")
     for folder, degs, pose_dir in ((root / "refs", ref_degs, "poses"), (root, frame_degs, "annotated_poses")):
         poses = np.stack([_pose(mesh, d) for d in degs])
+        if pose_dir == "annotated_poses" and frame_shifts is not None:
+            poses[:, :3, 3] += np.asarray(frame_shifts, dtype=np.float64)
         r = ras.render(mesh, K, poses, SIZE, SIZE, maps=("rgb",))
         bg = np.full((SIZE, SIZE, 3), 40, np.uint8)
         for i in range(len(degs)):

@@ -48,6 +48,10 @@ class MaskSource(Protocol):
     whose depth is a guess (``core.masks.prior.render_prior`` makes all three). Sources must
     treat the prior as a prior: a mask equal to the prior would make the pose engine's seen IoU compare the
     model with itself.
+
+    Optional: ``revise(frame, prior, prior_depth, prior_unseen)`` makes the last frame's mask again with
+    another prior, as if ``mask`` had been called with it instead (the loop's second look,
+    ``OnlineSettings.second_look_iou``); a source without it is never asked twice.
     """
 
     name: str

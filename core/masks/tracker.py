@@ -113,6 +113,7 @@ class ImageMaskTracker:
         self._colour: np.ndarray | None = None  # (H, W) float32 colour log-odds of the last estimate
         self._z: tuple[float, float] = (0.0, np.inf)  # the last accepted mask's depth range (m)
         self._z_now = self._z  # this frame's band: with the prior's depth, the union with its range
+        self._before: tuple | None = None  # the models before the last mask() learnt from it (revise)
 
     # ------------------------------------------------------------------ models
 
@@ -187,6 +188,8 @@ class ImageMaskTracker:
         t0 = time.perf_counter()
         if self._prev is None:
             raise RuntimeError("ImageMaskTracker.mask: call start(frame0, mask0) first")
+        # Every update below replaces these arrays (none is changed in place), so keeping them is a snapshot.
+        self._before = (self._prev, self._obj_hist, self._bg_hist, self._colour, self._z)
         s = self.settings
         h, w = frame.depth.shape
         if prior is not None:
@@ -249,6 +252,16 @@ class ImageMaskTracker:
         info = MaskInfo(source=self.name, area=int(out.sum()), area_ratio=float(ratio), collapsed=collapsed,
                         fallback=fallback, ms=(time.perf_counter() - t0) * 1000.0)
         return out, info
+
+    def revise(self, frame: Frame, prior: np.ndarray | None = None, prior_depth: np.ndarray | None = None,
+               prior_unseen: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+        """The last frame's mask made again with another prior (the loop's second look: at the pose refined
+        on the first mask); the models first return to where they were before that frame, so only the
+        revised mask is learnt from."""
+        if self._before is None:
+            raise RuntimeError("ImageMaskTracker.revise: no frame to revise (call mask first)")
+        self._prev, self._obj_hist, self._bg_hist, self._colour, self._z = self._before
+        return self.mask(frame, prior, prior_depth, prior_unseen)
 
     # ------------------------------------------------------------------ one estimate
 

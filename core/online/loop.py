@@ -57,7 +57,8 @@ CSV_COLUMNS = FRAME_COLUMNS + ("name", "pose_ms", "rebuild_ms", "triggered", "po
 usable, confident frame has status ``ambiguous`` (SPEC section 9). ``anchored`` (1/0): keypoint matches to the posed
 views replaced the tracked pose (``core/pose/keypoints.py``). ``relocalized`` (1/0): after repeated failures on
 the seen surface the frame was registered afresh and that pose kept (``PoseEstimator._maybe_relocalize``).
-``mask_source``: where the frame's mask came from (``given``, ``tracker``, ``prior``; ``+collapsed`` when the source's estimate collapsed and was replaced)."""
+``mask_source``: where the frame's mask came from (``given``, ``tracker``, ``prior``; ``+collapsed`` when the source's estimate collapsed and was replaced;
+``+second_look`` when it was made again with the prior at a refined pose, ``OnlineSettings.second_look_iou``)."""
 
 FULL_MASK_FRACTION = 0.95
 """A mask covering at least this fraction of the image is a failed segmentation, not an object."""
@@ -105,7 +106,7 @@ class FrameRecord:
     reason: str = ""
     """Why a failed frame failed (empty for a usable frame)."""
     mask_source: str = "given"
-    """Where the frame's object mask came from (``given``, ``tracker``, ``prior``, ``+collapsed``)."""
+    """Where the frame's object mask came from (``given``, ``tracker``, ``prior``, ``+collapsed``, ``+second_look``)."""
     anchored: bool = False
     """Keypoint matches replaced the tracked pose (``core/pose/keypoints.py``)."""
     relocalized: bool = False
@@ -407,6 +408,7 @@ class OnlineRunner:
         self._csv: FramesCsvWriter | None = None
         self._loader = None
         self._ahead = None
+        self._track_start: np.ndarray | None = None  # where this frame's pose step starts after a second look
         self._masks = None  # the mask source (core/masks), made when a frame first needs one
         self._mask_anchor: Frame | None = None
         self._masks_tracking = False
@@ -740,6 +742,7 @@ class OnlineRunner:
             frame = self._load(i)
         except READ_ERRORS as e:
             return self._failed(i, self.seq.names[i], "unreadable", str(e), t0, applied)
+        self._track_start = None
         mask_source = self._mask_for(i, frame)
         if frame.mask is None:
             return self._failed(i, frame.name, "no_mask", "no mask file and --masks given", t0, applied)
@@ -755,6 +758,8 @@ class OnlineRunner:
                 result = self.estimator.track(frame, self.T0)  # the rescale's pose of this frame
             elif self._prev_pose is None:
                 result = self.estimator.register(frame)
+            elif self._track_start is not None:  # the second look's start (_second_look)
+                result = self.estimator.track(frame, self._prev_pose, start=self._track_start)
             else:
                 result = self.estimator.track(frame, self._prev_pose)
         except (np.linalg.LinAlgError, SystemError, ZeroDivisionError, FloatingPointError) as e:
@@ -871,11 +876,45 @@ class OnlineRunner:
             h, w = frame.depth.shape
             prior = render_prior(self.model, frame.K, at, h, w, self._rasterizer)
         frame.mask, info = self._masks.mask(frame, *(prior or ()))
+        second = False
+        if prior is not None and frame.mask is not None and not info.collapsed and self.settings.second_look_iou > 0:
+            knows = getattr(self.estimator, "knows_motion", None)
+            if knows is not None and not knows(self._prev_pose):
+                frame.mask, info, second = self._second_look(frame, at, prior, info)
         self.mask_sources[info.source] = self.mask_sources.get(info.source, 0) + 1
         if frame.mask is not None:
             (self.run_dir / "masks").mkdir(exist_ok=True)
             write_mask(self.run_dir / "masks" / f"{frame.name}.png", frame.mask)
-        return info.source + ("+collapsed" if info.collapsed else "")
+        return info.source + ("+collapsed" if info.collapsed else "") + ("+second_look" if second else "")
+
+    def _second_look(self, frame: Frame, at: np.ndarray, prior, info):
+        """(mask, info, taken): a tracked mask whose prior had no motion prediction behind it (frame 1, or after an
+        untrusted frame: the prior sits at the previous pose, a whole motion behind the object), made again.
+
+        The tracking start is refined on the first mask (no state changes); when that pose's silhouette overlaps
+        the first prior's by less than ``second_look_iou``, the source makes the mask again with the prior
+        there, and the pose step starts from that pose (``self._track_start``). Measured on the suite's soup
+        can ``hand``, frame 1 (``docs/masks.md``): mask IoU 0.64-0.66 -> 0.93, the pose 6-10 -> 0.8 degrees off.
+        """
+        from ..masks import mask_iou, render_prior
+
+        refine, revise = getattr(self.estimator, "refine_from", None), getattr(self._masks, "revise", None)
+        if refine is None or revise is None:
+            return frame.mask, info, False
+        start = refine(frame, at)
+        if start is None or not np.all(np.isfinite(start)):
+            return frame.mask, info, False
+        h, w = frame.depth.shape
+        moved = render_prior(self.model, frame.K, start, h, w, self._rasterizer)
+        if not moved.mask.any() or mask_iou(moved.mask, prior.mask) >= self.settings.second_look_iou:
+            return frame.mask, info, False  # the prior was already where the object is
+        first = frame.mask
+        mask, again = revise(frame, *moved)
+        if again.collapsed or mask is None:  # the first estimate stands (made again: the source's state with it)
+            mask, again = revise(frame, *prior)
+            return mask if mask is not None else first, again, False
+        self._track_start = start
+        return mask, again, True
 
     def _failed(self, i: int, name: str, why: str, detail: str, t0: float, applied: bool) -> "FrameRecord":
         """A frame that cannot be used: recorded as failed; the tracker keeps its previous pose (written when it has one)."""
@@ -1091,7 +1130,8 @@ class OnlineRunner:
             "masks": {"mode": self.settings.masks, "source": self.settings.mask_source,
                       "frames": {src: sum(1 for r in recs if r.mask_source.split("+")[0] == src)
                                  for src in sorted({r.mask_source.split("+")[0] for r in recs})},
-                      "collapsed": [r.index for r in recs if r.mask_source.endswith("+collapsed")]},
+                      "collapsed": [r.index for r in recs if r.mask_source.endswith("+collapsed")],
+                      "second_look": [r.index for r in recs if r.mask_source.endswith("+second_look")]},
             "n_ambiguous": sum(r.ambiguous for r in recs),
             "ambiguous_frames": [r.index for r in recs if r.ambiguous],
             "anchored_frames": [r.index for r in recs if r.anchored],

@@ -93,6 +93,8 @@ class OnlineSettings:
         "help": "object masks after frame 0: the sequence's files (given; a frame without one fails), a mask source from frame 0's mask on (track), or given where the file exists, else the source (auto)"})
     mask_source: Literal["tracker", "prior", "sam2"] = field(default="tracker", metadata={
         "help": "the mask source for --masks track/auto: the image-evidence tracker (core/masks, docs/masks.md), the model's projection checked against depth (prior; the old behaviour, which makes seen IoU compare the model with itself) or SAM 2's video predictor (sam2; needs pip install 'uapose[sam2]' and --sam2-checkpoint)"})
+    second_look_iou: float = field(default=0.9, metadata={
+        "help": "a tracked mask made without a motion prediction (frame 1, or after an untrusted frame: its prior is the previous pose) is made again with the prior at the pose refined on it, and the pose step starts there, when that pose's silhouette overlaps the first prior's by less than this IoU (0 = never; docs/masks.md)"})
     sam2_checkpoint: str = field(default="", metadata={
         "help": "SAM 2 checkpoint file for --mask-source sam2 (nothing is downloaded)"})
     sam2_config: str = field(default="configs/sam2.1/sam2.1_hiera_t.yaml", metadata={
@@ -114,6 +116,8 @@ class OnlineSettings:
             raise ValueError(f"OnlineSettings.sampling_size: must be >= 8 pixels, got {self.sampling_size}")
         if self.min_new_frames < 0 or self.max_frames < 0:
             raise ValueError("OnlineSettings.min_new_frames, max_frames: must be >= 0")
+        if not 0.0 <= self.second_look_iou <= 1.0:
+            raise ValueError(f"OnlineSettings.second_look_iou: must lie in [0, 1], got {self.second_look_iou}")
         if self.depth_scale < 0 or self.mesh_scale < 0:
             raise ValueError("OnlineSettings.depth_scale, mesh_scale: must be > 0 (or 0 for the default units)")
         if self.mask_source == "sam2" and not self.sam2_checkpoint:

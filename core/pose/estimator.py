@@ -316,10 +316,25 @@ class PoseEstimator:
         when ``prev`` is the last pose this estimator tracked confidently, else ``prev`` (once lost,
         extrapolating only flies further away). The online loop renders a tracked frame's mask prior at
         this pose too, so the mask source and the tracker start from the same place."""
-        h = self._history
-        if len(h) != 2 or not np.allclose(h[1], prev, atol=1e-9):
+        if not self.knows_motion(prev):
             return prev
-        return predict_pose(h[0], prev, self.model.center, self.model.radius, self.settings.track_velocity)
+        return predict_pose(self._history[0], prev, self.model.center, self.model.radius, self.settings.track_velocity)
+
+    def knows_motion(self, prev: np.ndarray) -> bool:
+        """Whether :meth:`predict` extrapolates from ``prev`` (the last two poses were tracked confidently), rather
+        than returning ``prev`` itself."""
+        h = self._history
+        return len(h) == 2 and bool(np.allclose(h[1], prev, atol=1e-9))
+
+    def refine_from(self, frame, start: np.ndarray) -> np.ndarray | None:
+        """(4, 4): ``start`` refined on ``frame`` as a tracked pose is (the tracking refiner and iterations), with
+        no keypoints, flip check or scoring, and no change to the estimator's state; None for a frame
+        :meth:`track` would refuse. The loop's second look at a mask made without a motion prediction."""
+        s = self.settings
+        if self._bad_frame(frame) != FRAME_OK:
+            return None
+        obs = prepare_observation(frame, s.photo_blur)
+        return self.track_refiner.refine(self.model, obs, check_poses(start, "start")[:1], s.iters_track)[0]
 
     def _bad_frame(self, frame) -> str:
         return check_frame(frame, self.settings.min_valid_pixels)
@@ -390,12 +405,14 @@ class PoseEstimator:
             n_hypotheses=n_hyp, n_kept=int(sel.kept.sum()), ambiguous=ambiguous, flipped=flipped,
             anchored=anchored)
 
-    def track(self, frame, prev_pose: np.ndarray) -> PoseResult:
+    def track(self, frame, prev_pose: np.ndarray, start: np.ndarray | None = None) -> PoseResult:
         """Pose of ``frame`` refined from the previous frame's pose (the only hypothesis).
 
         Args:
             frame: a ``core.sequence.Frame``.
             prev_pose: (4, 4) the previous estimate.
+            start: (4, 4) where the refinement begins (default: :meth:`predict` of ``prev_pose``); the
+                motion remembered for the next frame's prediction is still from ``prev_pose``.
         """
         t0 = time.perf_counter()
         s = self.settings
@@ -407,7 +424,7 @@ class PoseEstimator:
             return PoseResult(prev[0].copy(), status=status, low_confidence=True,
                               timings={"total": time.perf_counter() - t0})
         obs = prepare_observation(frame, s.photo_blur)
-        start = self.predict(prev[0])
+        start = self.predict(prev[0]) if start is None else check_poses(start, "start")[0]
         self._since_kp += 1
         matched, kp = None, None
         if self._keypoints is not None and s.kp_every > 0 and self._since_kp >= s.kp_every:
