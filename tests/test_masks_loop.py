@@ -164,6 +164,16 @@ def test_revise_equals_a_first_call_with_the_other_prior(first_mask_only):
     assert np.array_equal(a.mask(f2, *nxt)[0], b.mask(f2, *nxt)[0])
 
 
+def _shifted_sequence(root, n=4, step=0.05):
+    from test_online_e2e import _render_sequence
+
+    mesh = load_mesh(demo_mesh())
+    _render_sequence(root, mesh, ref_degs=(-15, 15), frame_degs=[0] * n,
+                     frame_shifts=[[step * k, 0.0, 0.0] for k in range(n)])
+    for p in sorted((root / "masks").glob("*.png"))[1:]:
+        p.unlink()
+
+
 def test_second_look_where_no_motion_is_known(tmp_path):
     """Frame 1 has no motion prediction: its prior sits at frame 0's pose while the object moved 5 cm (about 15 px
     here). The second look refines the pose on the first mask, makes the mask again there and starts the pose
@@ -171,16 +181,10 @@ def test_second_look_where_no_motion_is_known(tmp_path):
     (constant velocity) and get no second look."""
     import json
 
-    from test_online_e2e import _render_sequence
-
     from uapose.core.sequence import Sequence
 
-    mesh = load_mesh(demo_mesh())
     root = tmp_path / "seq"
-    _render_sequence(root, mesh, ref_degs=(-15, 15), frame_degs=[0, 0, 0, 0],
-                     frame_shifts=[[0.05 * k, 0.0, 0.0] for k in range(4)])
-    for p in sorted((root / "masks").glob("*.png"))[1:]:
-        p.unlink()
+    _shifted_sequence(root)
     gt = Sequence(root).gt_poses()
     errors = {}
     for iou in (0.0, 0.9):
@@ -195,3 +199,28 @@ def test_second_look_where_no_motion_is_known(tmp_path):
         p1 = np.loadtxt(run / "poses" / f"{rows[1]['name']}.txt")
         errors[iou] = float(np.linalg.norm(p1[:3, 3] - gt[1][:3, 3]))
     assert errors[0.9] < 0.7 * errors[0.0], errors
+
+
+def test_no_second_look_behind_an_untrusted_pose(tmp_path):
+    """After a low-confidence frame the estimator knows no motion either, but its pose is in doubt: a prior at a
+    pose refined from it would pull the mask towards that pose, so the loop takes no second look there."""
+    import dataclasses
+
+    from uapose.core.pose import PoseEstimator
+
+    class UntrustedFrame2(PoseEstimator):
+        def track(self, frame, prev_pose, start=None):
+            result = super().track(frame, prev_pose, start)
+            if frame.name == "000002":
+                self._history = []  # as after any untrusted frame: no motion to predict from
+                result = dataclasses.replace(result, low_confidence=True)
+            return result
+
+    root = tmp_path / "seq"
+    _shifted_sequence(root, n=5)
+    model, pose = _fast_settings()
+    OnlineRunner(root, tmp_path / "run", OnlineSettings(masks="track", no_completion=True), pose, model,
+                 estimator_factory=lambda mesh, ps: UntrustedFrame2(mesh, ps)).run(progress=False)
+    rows = _rows(tmp_path / "run")
+    assert [r["status"] for r in rows][2] == "low_confidence"
+    assert [r["mask_source"].endswith("+second_look") for r in rows] == [False, True, False, False, False]

@@ -40,7 +40,6 @@ class MaskTrackerSettings:
     collapse_ratio: float = field(default=3.0, metadata={"help": "area change (either way) in one frame that counts as a collapse"})
     max_first_fraction: float = field(default=0.9, metadata={"help": "a first mask covering more of the image than this is refused"})
 
-
     def __post_init__(self) -> None:
         for name in ("luma_bins", "chroma_bins"):
             if getattr(self, name) < 1:

@@ -33,6 +33,7 @@ or, without a prior, the previous mask is returned; the colour models are not up
 from __future__ import annotations
 
 import time
+
 import cv2
 import numpy as np
 

@@ -878,8 +878,12 @@ class OnlineRunner:
         frame.mask, info = self._masks.mask(frame, *(prior or ()))
         second = False
         if prior is not None and frame.mask is not None and not info.collapsed and self.settings.second_look_iou > 0:
+            # Only behind a trusted pose: after an untrusted one the refined pose is as doubtful, and a prior there
+            # would pull the mask towards it (the mask would confirm the pose).
             knows = getattr(self.estimator, "knows_motion", None)
-            if knows is not None and not knows(self._prev_pose):
+            last = self.records[-1] if self.records else None
+            trusted = last is not None and last.status in ("ok", "ambiguous")
+            if knows is not None and trusted and not knows(self._prev_pose):
                 frame.mask, info, second = self._second_look(frame, at, prior, info)
         self.mask_sources[info.source] = self.mask_sources.get(info.source, 0) + 1
         if frame.mask is not None:
@@ -888,8 +892,8 @@ class OnlineRunner:
         return info.source + ("+collapsed" if info.collapsed else "") + ("+second_look" if second else "")
 
     def _second_look(self, frame: Frame, at: np.ndarray, prior, info):
-        """(mask, info, taken): a tracked mask whose prior had no motion prediction behind it (frame 1, or after an
-        untrusted frame: the prior sits at the previous pose, a whole motion behind the object), made again.
+        """(mask, info, taken): a tracked mask whose prior had no motion prediction behind it (frame 1, or after a
+        correction of the pose: the prior sits at the previous pose, a whole motion behind the object), made again.
 
         The tracking start is refined on the first mask (no state changes); when that pose's silhouette overlaps
         the first prior's by less than ``second_look_iou``, the source makes the mask again with the prior

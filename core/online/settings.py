@@ -94,7 +94,7 @@ class OnlineSettings:
     mask_source: Literal["tracker", "prior", "sam2"] = field(default="tracker", metadata={
         "help": "the mask source for --masks track/auto: the image-evidence tracker (core/masks, docs/masks.md), the model's projection checked against depth (prior; the old behaviour, which makes seen IoU compare the model with itself) or SAM 2's video predictor (sam2; needs pip install 'uapose[sam2]' and --sam2-checkpoint)"})
     second_look_iou: float = field(default=0.9, metadata={
-        "help": "a tracked mask made without a motion prediction (frame 1, or after an untrusted frame: its prior is the previous pose) is made again with the prior at the pose refined on it, and the pose step starts there, when that pose's silhouette overlaps the first prior's by less than this IoU (0 = never; docs/masks.md)"})
+        "help": "a tracked mask made behind a trusted pose but without a motion prediction (frame 1; after a flip, keypoint or relocalisation correction: its prior is the previous pose) is made again with the prior at the pose refined on it, and the pose step starts there, when that pose's silhouette overlaps the first prior's by less than this IoU (0 = never; docs/masks.md)"})
     sam2_checkpoint: str = field(default="", metadata={
         "help": "SAM 2 checkpoint file for --mask-source sam2 (nothing is downloaded)"})
     sam2_config: str = field(default="configs/sam2.1/sam2.1_hiera_t.yaml", metadata={
