@@ -42,8 +42,9 @@ class MaskTrackerSettings:
 
     def __post_init__(self) -> None:
         for name in ("luma_bins", "chroma_bins"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"MaskTrackerSettings.{name}: must be >= 1, got {getattr(self, name)}")
+            b = getattr(self, name)
+            if b < 2 or 256 % b:
+                raise ValueError(f"MaskTrackerSettings.{name}: must divide 256 and be >= 2, got {b}")
         for name in ("learn_rate", "anchor_weight"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"MaskTrackerSettings.{name}: must lie in [0, 1], got {getattr(self, name)}")
@@ -58,5 +59,5 @@ class MaskTrackerSettings:
             raise ValueError(f"MaskTrackerSettings.collapse_ratio: must be > 1, got {self.collapse_ratio}")
         if not 0.0 < self.max_first_fraction <= 1.0:
             raise ValueError(f"MaskTrackerSettings.max_first_fraction: must lie in (0, 1], got {self.max_first_fraction}")
-        if not 0.0 < self.grabcut_scale <= 1.0:
-            raise ValueError(f"MaskTrackerSettings.grabcut_scale: must lie in (0, 1], got {self.grabcut_scale}")
+        if not 0.1 <= self.grabcut_scale <= 1.0:
+            raise ValueError(f"MaskTrackerSettings.grabcut_scale: must lie in [0.1, 1], got {self.grabcut_scale}")

@@ -93,17 +93,7 @@ class ImageMaskTracker:
 
     def __init__(self, settings: MaskTrackerSettings | None = None) -> None:
         self.settings = settings or MaskTrackerSettings()
-        s = self.settings
-        for name in ("luma_bins", "chroma_bins"):
-            b = getattr(s, name)
-            if b < 2 or 256 % b:
-                raise ValueError(f"{name}: must divide 256 and be >= 2, got {b}")
-        if not 0.1 <= s.grabcut_scale <= 1.0:
-            raise ValueError(f"grabcut_scale: must be in [0.1, 1], got {s.grabcut_scale}")
-        if not 0.0 <= s.learn_rate <= 1.0:
-            raise ValueError(f"learn_rate: must be in [0, 1], got {s.learn_rate}")
-        if s.collapse_ratio <= 1.0:
-            raise ValueError(f"collapse_ratio: must be > 1, got {s.collapse_ratio}")
+        s = self.settings  # checked by MaskTrackerSettings itself
         self._shift_y = int(np.log2(256 // s.luma_bins))
         self._shift_c = int(np.log2(256 // s.chroma_bins))
         self._n_bins = s.luma_bins * s.chroma_bins ** 2
