@@ -1,7 +1,9 @@
 """A stand-in ``uapose`` engine for the add-on tests (run as ``python fake_engine.py MODE ARGS...``).
 
 MODE: ``good`` / ``old`` / ``newer`` / ``garbage`` / ``fail`` (how ``info`` and ``run`` answer) and
-``gated`` (``good``, but ``run`` writes frame i only once the file ``RUN.gates/i`` exists). ``run``
+``gated`` (``good``, but ``run`` writes frame i only once the file ``RUN.gates/i`` exists) and ``halfwritten``
+(``good``, but ``run`` first leaves a half-written sequence.json until ``RUN.gates/sequence`` exists, as a file
+system without atomic renames would show it). ``run``
 writes the hand-made RUN folder of ``test_addon_data`` frame by frame, in the engine's order (sequence.json,
 summary running, then per frame: pose, models, the frames.csv row), and on SIGINT marks the summary
 interrupted and exits 130, as ``uapose run`` does. Every argv is appended to ``RUN.argv``.
@@ -50,7 +52,14 @@ if args[:1] == ["run"]:
         print(f"uapose run: {seq / 'cam_K.txt'}: missing (the 3x3 camera intrinsics)", file=sys.stderr)
         sys.exit(2)
     run.mkdir(parents=True, exist_ok=True)
-    (run / "sequence.json").write_text(json.dumps(D.sequence_description(seq)))
+    if mode == "halfwritten":
+        text = json.dumps(D.sequence_description(seq))
+        (run / "sequence.json").write_text(text[:len(text) // 2])
+        while not (Path(str(run) + ".gates") / "sequence").exists():
+            time.sleep(0.01)
+    tmp = run / "sequence.json.tmp"  # atomically, as the engine writes it (core/run_folder.py)
+    tmp.write_text(json.dumps(D.sequence_description(seq)))
+    tmp.replace(run / "sequence.json")
     summary(run, "running", 0, [])
     names = [f"{i:06d}" for i in range(D.N_FRAMES)]
     rebuilds: list = []

@@ -228,6 +228,28 @@ def test_modal_run_shows_each_frame_and_escape_interrupts_the_engine(addon, tmp_
     assert argv[:5] == ["run", "--seq", pg.sequence_dir, "--out", str(run)]
 
 
+def test_a_half_written_sequence_json_is_waited_for(addon, tmp_path, monkeypatch):
+    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", "halfwritten")))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    ctx = bpy.context
+    pg = ctx.scene.uapose
+    run = tmp_path / "run"
+    gates = Path(str(run) + ".gates")
+    gates.mkdir()
+    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(run)
+    op = ModalStandIn()
+    op._job = op._start(ctx)
+    op._job.modal_owner = True
+    op._timer = ctx.window_manager.event_timer_add(0.1, window=ctx.window)
+    _tick_until(op, ctx, lambda: (run / "sequence.json").is_file(), "the half-written sequence.json")
+    for _ in range(5):  # the engine is still writing it: no error, no scene yet
+        assert op.modal(ctx, TIMER) == {"RUNNING_MODAL"}
+    assert pg.running and ctx.scene.camera is None and op._job.state.error is None
+    (gates / "sequence").touch()
+    assert _tick_until(op, ctx, lambda: False, "the engine to finish") == {"FINISHED"}
+    assert_consistent(run, D.N_FRAMES)
+
+
 def test_run_with_wait_blocks_until_the_engine_is_done(addon, tmp_path, monkeypatch):
     monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin")))
     bpy.ops.wm.read_factory_settings(use_empty=True)

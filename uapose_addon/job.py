@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .engine import EngineProcess
-from .run_folder import SEQUENCE_JSON, RunFolderError, read_frames_csv, read_summary
+from .run_folder import SEQUENCE_JSON, RunFolderError, read_frames_csv, read_json, read_summary
 
 FINISH_TIMEOUT_S = 120.0
 """How long an interrupted engine may take to write its final model and summary before it is killed."""
@@ -101,7 +101,7 @@ class EngineJob:
 
         st = self.state
         if self.results is None:
-            if not (self.out / SEQUENCE_JSON).is_file():
+            if not read_json(self.out / SEQUENCE_JSON):  # not written yet, or caught half-written: next poll
                 return
             try:
                 self.results = ResultsScene(self.scene, self.out, self.sequence_dir)
