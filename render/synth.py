@@ -35,13 +35,13 @@ from ..core.sequence import Frame, write_frame, write_K
 from .appearance import AppearancePlan, AppearanceRanges, apply_camera, image_motion, light_rig, plan_appearance
 from .assets import TexturedMesh, load_textured_mesh
 from .mask_noise import draw_params, lost_frames, noise_meta, noise_streams, segmenter_noise
-from .motion import MOTIONS, Trajectory, rotation_travel
+from .motion import MOTIONS, rotation_travel
 from .noise import KinectNoise, apply_kinect_noise
 from .passes import render_passes
 from .props import gripper, hand, table
 from .scene import RenderScene
 
-from ..core.assets import REPO_ROOT as PACKAGE_ROOT, demo_mesh, ycb_dir
+from ..core.assets import demo_mesh, ycb_dir
 
 DEFAULT_MESH = demo_mesh()
 SHARED_YCB = ycb_dir()

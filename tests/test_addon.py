@@ -9,7 +9,6 @@ RNA signatures.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 

@@ -300,7 +300,7 @@ def test_run_generated_end_to_end(tmp_path):
     another frame: the run finishes, sizes the mesh, switches at T_gen and builds from real + augmented views."""
     import json
 
-    from test_online_e2e import K, SIZE, _pose, _render_sequence
+    from test_online_e2e import _render_sequence
     from uapose.cli import main
     from uapose.core.assets import demo_mesh
     from uapose.core.evaluation import evaluate_run

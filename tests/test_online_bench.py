@@ -2,7 +2,6 @@
 
 import json
 
-import numpy as np
 
 from uapose.cli.bench import PAPER, aggregate, plot_adds_curves, results_markdown, suite, write_results
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_pose_scenes import BOX, H, TILTED, W, box_mesh, make_frame, pose_at
+from test_pose_scenes import TILTED, W, box_mesh, make_frame, pose_at
 
 from uapose.core.mesh import ObjectMesh
 from uapose.core.pose import PoseEstimator, PoseSettings

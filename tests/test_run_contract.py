@@ -13,7 +13,6 @@ no SDF build) with a small hypothesis set, so each run takes about a second.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 

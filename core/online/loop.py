@@ -23,12 +23,11 @@ continues a RUN after its last complete frame and gives the poses an uninterrupt
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import platform
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 

@@ -17,7 +17,6 @@ frame and the median curve.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import cv2
 import numpy as np
