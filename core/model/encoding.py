@@ -175,15 +175,15 @@ def _sparse_adam_kernel(table, state, touched, rows, count, offsets, lr, beta1, 
         count[lev] = 0
 
 
-def _filled(shape: tuple[int, int], value: float) -> np.ndarray:
-    """A float32 array of ``value`` on transparent huge pages where the system offers them.
+def _zeros(shape: tuple[int, int]) -> np.ndarray:
+    """A float32 array of zeros on transparent huge pages where the system offers them.
 
     The table (20 MB) and its gradient and Adam state (59 MB) are read and written at random rows every
     training step; on 4 KiB pages most of those accesses also miss the TLB. numpy advises huge pages for
     large ``np.empty`` buffers (not for ``np.zeros``, whose calloc memory it leaves alone), so: empty, then fill.
     """
     out = np.empty(shape, np.float32)
-    out.fill(value)
+    out.fill(0.0)
     return out
 
 
@@ -238,12 +238,12 @@ class GridEncoding(torch.nn.Module):
         self.hashed = np.asarray(hashed, np.bool_)
         self.offsets = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)
         n_rows = int(self.sizes.sum())
-        table = torch.from_numpy(_filled((n_rows, self.features), 0.0))
+        table = torch.from_numpy(_zeros((n_rows, self.features)))
         table.copy_((torch.rand(n_rows, self.features, generator=generator) * 2 - 1) * init_scale)
         self.register_buffer("table", table)
         # Per row [gradient, Adam first moment, Adam second moment], interleaved so that the
         # backward scatter and the optimiser step touch one cache line per row, not three.
-        self.state = _filled((n_rows, 3 * self.features), 0.0)
+        self.state = _zeros((n_rows, 3 * self.features))
         self._touched = np.zeros(n_rows, np.bool_)
         # The touched rows listed per level (level l in its own slots rows[offsets[l]:...]) and counted.
         self._touched_rows = np.empty(n_rows, np.int64)

@@ -207,7 +207,6 @@ def prepare_observation(frame, photo_blur: float = 1.5, roi_margin: float = 0.5)
         roi_margin: the intensity and mask-distance maps cover the mask's bounding box grown by
             this x its larger side (+16 px).
     """
-
     if isinstance(frame, Observation):
         return frame
     with _single_thread_cv2():
