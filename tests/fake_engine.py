@@ -3,7 +3,8 @@
 MODE: ``good`` / ``old`` / ``newer`` / ``garbage`` / ``fail`` (how ``info`` and ``run`` answer) and
 ``gated`` (``good``, but ``run`` writes frame i only once the file ``RUN.gates/i`` exists) and ``halfwritten``
 (``good``, but ``run`` first leaves a half-written sequence.json until ``RUN.gates/sequence`` exists, as a file
-system without atomic renames would show it). ``run``
+system without atomic renames would show it) and ``brokenjson`` (``good``, but the sequence.json it leaves is
+half-written). ``run``
 writes the hand-made RUN folder of ``test_addon_data`` frame by frame, in the engine's order (sequence.json,
 summary running, then per frame: pose, models, the frames.csv row), and on SIGINT marks the summary
 interrupted and exits 130, as ``uapose run`` does. Every argv is appended to ``RUN.argv``.
@@ -60,6 +61,8 @@ if args[:1] == ["run"]:
     tmp = run / "sequence.json.tmp"  # atomically, as the engine writes it (core/run_folder.py)
     tmp.write_text(json.dumps(D.sequence_description(seq)))
     tmp.replace(run / "sequence.json")
+    if mode == "brokenjson":
+        (run / "sequence.json").write_text(json.dumps(D.sequence_description(seq))[:40])
     summary(run, "running", 0, [])
     names = [f"{i:06d}" for i in range(D.N_FRAMES)]
     rebuilds: list = []

@@ -250,6 +250,16 @@ def test_a_half_written_sequence_json_is_waited_for(addon, tmp_path, monkeypatch
     assert_consistent(run, D.N_FRAMES)
 
 
+def test_a_run_that_leaves_no_readable_sequence_json_says_so(addon, tmp_path, monkeypatch):
+    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", "brokenjson")))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    pg = bpy.context.scene.uapose
+    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(tmp_path / "run")
+    with pytest.raises(RuntimeError, match="sequence.json: missing or unreadable"):
+        bpy.ops.uapose.run(wait=True)
+    assert not pg.running and bpy.context.scene.camera is None
+
+
 def test_run_with_wait_blocks_until_the_engine_is_done(addon, tmp_path, monkeypatch):
     monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin")))
     bpy.ops.wm.read_factory_settings(use_empty=True)

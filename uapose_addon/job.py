@@ -153,6 +153,8 @@ class EngineJob:
             st.outcome = "done" if code == 0 else "interrupted" if self.process.interrupted else "failed"
         if code not in (0, None) and not self.process.interrupted and not st.error:
             st.error = self.process.tail() or f"the engine exited with code {code}"
+        if self.kind == "run" and code == 0 and self.results is None and not st.error:
+            st.error = f"{self.out / SEQUENCE_JSON}: missing or unreadable after the engine finished"
         st.finished = True
         st.stage = ""
         return st
