@@ -9,6 +9,8 @@
     RUN/sequence.json      what a viewer needs of the sequence (K, image files, ground truth): written before the first frame
     RUN/state.json         the loop's state after the last complete frame (what ``--resume`` continues from)
     RUN/state/             masks of pooled frames that had no mask file (projected masks), for ``--resume``
+    RUN/masks/NNNNNN.png   the mask of each frame whose mask came from a mask source (``--masks track|auto``)
+    RUN/masks.png          a contact sheet of up to 12 of those masks over their frames, on close
 
 The contract: a RUN belongs to one run of one sequence. :func:`claim_run_dir` refuses a non-empty
 folder unless told to overwrite it (only a RUN's own files are removed) or to resume it, and refuses a
@@ -32,8 +34,8 @@ misread the new one."""
 SEQUENCE_JSON = "sequence.json"
 
 FRAME_COLUMNS = ("frame", "seen_iou", "uncertainty_rate", "score", "in_pool", "rebuilt", "ms")
-RUN_ENTRIES = ("poses", "model", "frames.csv", "summary.json", "state.json", "state", SEQUENCE_JSON, "frames.csv.tmp",
-               "summary.json.tmp", "state.json.tmp", SEQUENCE_JSON + ".tmp")
+RUN_ENTRIES = ("poses", "model", "frames.csv", "summary.json", "state.json", "state", SEQUENCE_JSON, "masks", "masks.png",
+               "frames.csv.tmp", "summary.json.tmp", "state.json.tmp", SEQUENCE_JSON + ".tmp")
 """What a run writes into its RUN folder (``--overwrite`` removes exactly these)."""
 EXISTING_MODES = ("refuse", "overwrite", "resume")
 

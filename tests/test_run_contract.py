@@ -106,9 +106,13 @@ def case_overwrite_removes_the_previous_run(ws, capsys):
     run = ws["tmp"] / "run"
     assert run_model(ws, run, capsys=capsys)[0] == 0
     (run / "model" / "rebuild_001_frame000005.ply").write_bytes((run / "model" / "final.ply").read_bytes())
+    (run / "masks").mkdir()  # as a tracked-mask run leaves them: this run has given masks and writes none
+    (run / "masks" / "000006.png").write_bytes(b"stale")
+    (run / "masks.png").write_bytes(b"stale")
     (run / "notes.txt").write_text("mine")
     code, _, _ = run_model(ws, run, "--overwrite", seq=ws["short"], capsys=capsys)
     assert code == 0
+    assert not (run / "masks").exists() and not (run / "masks.png").exists()
     # the shorter sequence's 4 frames only: no stale pose of frames 4-7, no stale rebuild; the user's file stays
     assert sorted(p.name for p in (run / "poses").iterdir()) == [f"{i:06d}.txt" for i in range(4)]
     assert not (run / "model" / "rebuild_001_frame000005.ply").exists() and (run / "notes.txt").read_text() == "mine"

@@ -8,6 +8,7 @@ written as soon as it is done (``core.run_folder`` layout, SPEC section 9)::
     RUN/poses/NNNNNN.txt   RUN/frames.csv (one flushed row per frame, with its status)
     RUN/model/initial.ply  RUN/model/rebuild_NNN_frameNNNNNN.ply  RUN/model/final.ply (on close)
     RUN/masks/NNNNNN.png   (the mask of each frame whose mask came from a mask source, for inspection)
+    RUN/masks.png          (on close: up to 12 of those masks over their frames, core/masks/sheet.py)
     RUN/summary.json       (status running at the start; done / interrupted / failed on close)
     RUN/state.json         (after every frame: what a resumed run continues from)
 
@@ -1087,7 +1088,23 @@ class OnlineRunner:
             self.status = status or ("done" if complete else "interrupted")
             self.error = error
             self._closed = True
+        self._write_mask_sheet()
         return self._write_summary()
+
+    def _write_mask_sheet(self) -> None:
+        """RUN/masks.png: up to 12 of the frames whose mask came from a mask source (``core/masks/sheet.py``)."""
+        shown = [r for r in self.records if r.mask_source not in ("given", "none") and
+                 (self.run_dir / "masks" / f"{r.name}.png").is_file()]
+        if not shown or not self._prepared:
+            return
+        from ..masks.sheet import write_mask_sheet
+
+        try:
+            write_mask_sheet(self.run_dir / "masks.png",
+                             [(f"{r.name} {r.mask_source}", Path(self.seq.image_path(r.index)),
+                               self.run_dir / "masks" / f"{r.name}.png") for r in shown])
+        except OSError as e:  # a picture for the user: the run's results are written either way
+            print(f"uapose: RUN/masks.png not written: {e}", file=sys.stderr)
 
     def __enter__(self) -> "OnlineRunner":
         return self
