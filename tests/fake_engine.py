@@ -53,16 +53,14 @@ if args[:1] == ["run"]:
         print(f"uapose run: {seq / 'cam_K.txt'}: missing (the 3x3 camera intrinsics)", file=sys.stderr)
         sys.exit(2)
     run.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(D.sequence_description(seq))
     if mode == "halfwritten":
-        text = json.dumps(D.sequence_description(seq))
         (run / "sequence.json").write_text(text[:len(text) // 2])
         while not (Path(str(run) + ".gates") / "sequence").exists():
             time.sleep(0.01)
     tmp = run / "sequence.json.tmp"  # atomically, as the engine writes it (core/run_folder.py)
-    tmp.write_text(json.dumps(D.sequence_description(seq)))
+    tmp.write_text(text if mode != "brokenjson" else text[:len(text) // 2])
     tmp.replace(run / "sequence.json")
-    if mode == "brokenjson":
-        (run / "sequence.json").write_text(json.dumps(D.sequence_description(seq))[:40])
     summary(run, "running", 0, [])
     names = [f"{i:06d}" for i in range(D.N_FRAMES)]
     rebuilds: list = []

@@ -193,8 +193,9 @@ def _tick_until(op, ctx, condition, what: str, limit: float = 120.0):  # a cold 
     return result
 
 
-def test_modal_run_shows_each_frame_and_escape_interrupts_the_engine(addon, tmp_path, monkeypatch):
-    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", "gated")))
+def _start_modal(tmp_path, monkeypatch, mode: str):
+    """A modal run on the fake engine in ``mode`` (its gates folder made): (op, context, settings, RUN, gates)."""
+    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", mode)))
     bpy.ops.wm.read_factory_settings(use_empty=True)
     ctx = bpy.context
     pg = ctx.scene.uapose
@@ -206,6 +207,11 @@ def test_modal_run_shows_each_frame_and_escape_interrupts_the_engine(addon, tmp_
     op._job = op._start(ctx)  # what invoke() does before Blender's timer events
     op._job.modal_owner = True
     op._timer = ctx.window_manager.event_timer_add(0.1, window=ctx.window)
+    return op, ctx, pg, run, gates
+
+
+def test_modal_run_shows_each_frame_and_escape_interrupts_the_engine(addon, tmp_path, monkeypatch):
+    op, ctx, pg, run, gates = _start_modal(tmp_path, monkeypatch, "gated")
     assert pg.running
     _tick_until(op, ctx, lambda: ctx.scene.camera is not None, "the results scene")
     assert _keyed_frames() == []  # the scene is ready before the first frame
@@ -229,18 +235,7 @@ def test_modal_run_shows_each_frame_and_escape_interrupts_the_engine(addon, tmp_
 
 
 def test_a_half_written_sequence_json_is_waited_for(addon, tmp_path, monkeypatch):
-    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", "halfwritten")))
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    ctx = bpy.context
-    pg = ctx.scene.uapose
-    run = tmp_path / "run"
-    gates = Path(str(run) + ".gates")
-    gates.mkdir()
-    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(run)
-    op = ModalStandIn()
-    op._job = op._start(ctx)
-    op._job.modal_owner = True
-    op._timer = ctx.window_manager.event_timer_add(0.1, window=ctx.window)
+    op, ctx, pg, run, gates = _start_modal(tmp_path, monkeypatch, "halfwritten")
     _tick_until(op, ctx, lambda: (run / "sequence.json").is_file(), "the half-written sequence.json")
     for _ in range(5):  # the engine is still writing it: no error, no scene yet
         assert op.modal(ctx, TIMER) == {"RUNNING_MODAL"}

@@ -1093,16 +1093,17 @@ class OnlineRunner:
 
     def _write_mask_sheet(self) -> None:
         """RUN/masks.png: up to 12 of the frames whose mask came from a mask source (``core/masks/sheet.py``)."""
-        shown = [r for r in self.records if r.mask_source not in ("given", "none") and
-                 (self.run_dir / "masks" / f"{r.name}.png").is_file()]
-        if not shown or not self._prepared:
+        if not self._prepared:
             return
         from ..masks.sheet import write_mask_sheet
 
+        # RUN/masks/ holds exactly the frames whose mask a source made (_mask_for writes no other)
+        shown = [(f"{r.name} {r.mask_source}", Path(self.seq.image_path(r.index)), path) for r in self.records
+                 if (path := self.run_dir / "masks" / f"{r.name}.png").is_file()]
+        if not shown:
+            return
         try:
-            write_mask_sheet(self.run_dir / "masks.png",
-                             [(f"{r.name} {r.mask_source}", Path(self.seq.image_path(r.index)),
-                               self.run_dir / "masks" / f"{r.name}.png") for r in shown])
+            write_mask_sheet(self.run_dir / "masks.png", shown)
         except OSError as e:  # a picture for the user: the run's results are written either way
             print(f"uapose: RUN/masks.png not written: {e}", file=sys.stderr)
 
