@@ -56,7 +56,9 @@ def test_the_sheet_lays_tiles_in_rows():
 
 def test_a_tracked_run_writes_the_sheet_of_its_masks(tmp_path):
     root = tmp_path / "seq"
-    _render_sequence(root, load_mesh(demo_mesh()), ref_degs=(-15, 15), frame_degs=[0, 10, 20])
+    # the object moves 4 cm a frame, so that each frame's mask lies elsewhere and a tile showing the wrong one shows
+    _render_sequence(root, load_mesh(demo_mesh()), ref_degs=(-15, 15), frame_degs=[0, 0, 0],
+                     frame_shifts=[[0.04 * k, 0.0, 0.0] for k in range(3)])
     model, pose = _fast_settings()
     run = tmp_path / "run"
     OnlineRunner(root, run, OnlineSettings(masks="track", no_completion=True), pose, model).run(progress=False)
@@ -67,8 +69,9 @@ def test_a_tracked_run_writes_the_sheet_of_its_masks(tmp_path):
     H, W = read_mask(run / "masks" / f"{tracked[0]}.png").shape
     h = round(H * 256 / W)
     assert sheet.shape == (h, 2 * 256, 3)
+    masks = [read_mask(run / "masks" / f"{name}.png") for name in tracked]
     for k, name in enumerate(tracked):  # each tile's tinted area sits where that frame's written mask is
-        mask = read_mask(run / "masks" / f"{name}.png")
+        mask = masks[k]
         tile = sheet[:, k * 256:(k + 1) * 256].astype(np.float32)
         base = read_rgb(root / "rgb" / f"{name}.png")
         plain = cv2.resize(base, (256, h), interpolation=cv2.INTER_AREA).astype(np.float32)
@@ -77,3 +80,10 @@ def test_a_tracked_run_writes_the_sheet_of_its_masks(tmp_path):
         ys, xs = np.nonzero(mask)
         ty, tx = np.nonzero(tinted)
         assert abs(ty.mean() - ys.mean() * h / H) < 3 and abs(tx.mean() - xs.mean() * 256 / W) < 3
+        # pixel for pixel: the tinted pixels are this frame's mask sampled at the tile's scale, not the other's
+        iou = []
+        for m in masks:
+            small = cv2.resize(m.view(np.uint8), (256, h), interpolation=cv2.INTER_NEAREST) > 0
+            small[:16] = False
+            iou.append((tinted & small).sum() / (tinted | small).sum())
+        assert iou[k] > 0.97 and iou[1 - k] < 0.8, iou
