@@ -1,5 +1,5 @@
 """``python -m uapose ...`` is the same as the ``uapose`` command."""
 
-from .cli import main
+from .cli import console_main
 
-raise SystemExit(main())
+console_main()

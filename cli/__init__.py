@@ -118,6 +118,32 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def console_main() -> None:
+    """The ``uapose`` command (and ``python -m uapose``): :func:`main`, then the process ends.
+
+    Python's own teardown of a finished run (some 800 modules, numba's and LLVM's objects) took 0.1-0.15 s,
+    4 per cent of a 120-frame ``run --model`` (docs/speed.md), and does nothing for us: when ``main`` has
+    returned, every file we wrote is closed and every worker pool joined. So once stdout and stderr are
+    flushed and the exit handlers have run, the process ends at once, unless a worker thread or a child
+    process is still alive (Python would wait for those: then it exits as usual).
+    """
+    rc = main()
+    import atexit
+    import multiprocessing
+    import threading
+
+    busy = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon and t.is_alive()]
+    if busy or multiprocessing.active_children():
+        sys.exit(rc)
+    atexit._run_exitfuncs()  # tqdm's monitor, logging's handlers, ...: what the teardown would have run first
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed pipe or stream: let Python report it as it would
+        sys.exit(rc)
+    os._exit(rc)
+
+
 def user_message(e: BaseException) -> str:
     """One line for a user error; an OSError names its file (``[Errno 13] Permission denied: 'x'`` -> ``x: permission denied``)."""
     if isinstance(e, OSError) and e.filename is not None and e.strerror:

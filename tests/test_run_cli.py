@@ -46,3 +46,26 @@ def test_the_command_runs_blas_and_opencv_on_one_thread_unless_told_otherwise():
     env["OPENCV_FOR_THREADS_NUM"] = "2"
     out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split()[0] == "2"
+
+
+def test_the_command_ends_at_once_but_keeps_its_output_its_exit_code_and_its_workers(tmp_path):
+    """``console_main`` skips Python's teardown (docs/speed.md): piped output must still arrive in full, the
+    exit code must be the command's, and a worker thread still running must finish first."""
+    import os
+    import subprocess
+    import sys
+
+    buffered = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # stdout to a pipe: block-buffered
+    out = subprocess.run([sys.executable, "-m", "uapose", "info", "--json"], capture_output=True, text=True,
+                         env=buffered)
+    assert out.returncode == 0 and json.loads(out.stdout)["name"] == "uapose"
+    out = subprocess.run([sys.executable, "-m", "uapose", "run", "--seq", str(tmp_path / "nope"), "--out",
+                          str(tmp_path / "run"), "--quiet"], capture_output=True, text=True)
+    assert out.returncode == 2 and "nope: not a folder" in out.stderr
+    flag = tmp_path / "late.txt"
+    probe = ("import sys, threading, time, uapose.cli as c\n"
+             "def late():\n    time.sleep(0.3); open(sys.argv[1], 'w').write('finished')\n"
+             "def main():\n    threading.Thread(target=late).start(); return 3\n"
+             "c.main = main\nc.console_main()\n")
+    out = subprocess.run([sys.executable, "-c", probe, str(flag)], capture_output=True, text=True)
+    assert out.returncode == 3 and flag.read_text() == "finished"
