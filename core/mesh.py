@@ -142,6 +142,35 @@ class ObjectMesh:
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors, uncertainty)
 
 
+def simplified(mesh: ObjectMesh, max_faces: int) -> ObjectMesh:
+    """``mesh`` with at most about ``max_faces`` faces (quadric edge collapse), for renders too coarse to show more.
+
+    Each kept vertex takes the mean colour and uncertainty of the vertices collapsed into it. ``mesh`` itself
+    when it has no more faces than that. Computed once per mesh version (:meth:`ObjectMesh.derived`).
+    """
+    if max_faces < 1:
+        raise ValueError(f"max_faces: must be >= 1, got {max_faces}")
+    if len(mesh.faces) <= max_faces:
+        return mesh
+    return mesh.derived(f"simplified:{max_faces}", lambda m: _simplify(m, max_faces))
+
+
+def _simplify(mesh: ObjectMesh, max_faces: int) -> ObjectMesh:
+    import fast_simplification
+
+    reduction = 1.0 - max_faces / len(mesh.faces)
+    _, _, collapses = fast_simplification.simplify(mesh.vertices, mesh.faces, reduction, return_collapses=True)
+    # Replaying the collapses gives the same mesh plus where each input vertex went.
+    vertices, faces, into = fast_simplification.replay_simplification(mesh.vertices, mesh.faces, collapses)
+    n = len(vertices)
+    used = into >= 0  # a vertex in no face goes nowhere (-1)
+    into = into[used]
+    count = np.maximum(np.bincount(into, minlength=n), 1).astype(np.float64)
+    colors = np.stack([np.bincount(into, mesh.colors[used, k], n) for k in range(3)], 1) / count[:, None]
+    uncertainty = np.bincount(into, mesh.uncertainty[used], n) / count
+    return ObjectMesh(vertices, faces, np.rint(colors).clip(0, 255).astype(np.uint8), uncertainty)
+
+
 # The one PLY layout this project writes (trimesh's export of ``to_trimesh()``, which Blender and the add-on read):
 # binary little-endian, float x y z, uchar red green blue alpha, float uncertainty; faces as uchar-counted int
 # triangles. Written and read here with numpy: importing trimesh for it cost 0.7 s of every run (docs/speed.md).

@@ -108,3 +108,40 @@ def test_icosphere_viewpoints_are_trimeshs_in_its_order_from_the_cache_too(tmp_p
 
     monkeypatch.setattr(trimesh.creation, "icosphere", not_again)
     np.testing.assert_array_equal(icosphere_vertices(1), expected)  # read back
+
+
+def test_a_simplified_sphere_stays_on_the_sphere_and_keeps_its_colours_and_labels():
+    """``simplified``: about the asked face count, vertices on the surface (the sphere's radius, a closed form),
+    each kept vertex with the colour and seen / unseen label of the surface where it lies."""
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.05)  # 20480 faces
+    v = np.asarray(sphere.vertices)
+    colors = np.stack([(v[:, 0] / 0.05 + 1) * 127.5, np.full(len(v), 40.0), (v[:, 2] / 0.05 + 1) * 127.5], 1)
+    mesh = M.ObjectMesh(v, sphere.faces, np.rint(colors).astype(np.uint8), (v[:, 2] > 0).astype(np.float32))
+    small = M.simplified(mesh, 2000)
+    assert 1800 <= len(small.faces) <= 2000 and len(small.vertices) < len(mesh.vertices)
+    r = np.linalg.norm(small.vertices, axis=1)
+    assert np.all(np.abs(r - 0.05) < 0.001)
+    sv = small.vertices.astype(np.float64)
+    expected = np.stack([(sv[:, 0] / 0.05 + 1) * 127.5, np.full(len(sv), 40.0), (sv[:, 2] / 0.05 + 1) * 127.5], 1)
+    assert np.abs(small.colors - expected).max() < 12  # the mean of a few neighbours of a linear ramp
+    away = np.abs(sv[:, 2]) > 0.008  # off the equator, the label is the side the vertex lies on
+    np.testing.assert_array_equal(small.uncertainty[away] >= 0.5, sv[away, 2] > 0)
+    closed = trimesh.Trimesh(small.vertices, small.faces, process=False)
+    assert closed.is_watertight and closed.volume > 0.95 * (4 / 3) * np.pi * 0.05 ** 3
+    assert M.simplified(mesh, 2000) is small  # once per mesh version
+    assert M.simplified(mesh, 30000) is mesh  # nothing to cut
+    mesh.uncertainty = np.zeros(len(v), np.float32)
+    assert M.simplified(mesh, 2000) is not small
+    with pytest.raises(ValueError, match="max_faces"):
+        M.simplified(mesh, 0)
+
+
+def test_simplifying_drops_vertices_that_no_face_uses():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    stray = np.full((10, 3), 1.0)  # unseen vertices in no face, far from the sphere
+    n = len(sphere.vertices)
+    mesh = M.ObjectMesh(np.concatenate([sphere.vertices, stray]), sphere.faces,
+                        uncertainty=np.r_[np.zeros(n), np.ones(10)].astype(np.float32))
+    small = M.simplified(mesh, 1000)
+    assert len(small.faces) <= 1000 and np.linalg.norm(small.vertices, axis=1).max() < 0.051
+    assert small.uncertainty.max() == 0.0

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..mesh import ObjectMesh
+from ..mesh import ObjectMesh, simplified
 from ..raster import get_rasterizer
 from .hypotheses import first_frame_hypotheses
 from .observation import FRAME_OK, check_frame, prepare_observation
@@ -300,13 +300,16 @@ class PoseEstimator:
             return not (ratio >= s.flip_support and t >= 2.0)
         return bool(ratio < -s.flip_support and t < -2.0)  # a partial model: its texture contradicts the frame
 
-    def _details(self, obs, poses: np.ndarray) -> ScoreDetails:
+    def _details(self, obs, poses: np.ndarray, model: ObjectMesh | None = None) -> ScoreDetails:
+        """Scores of (N, 4, 4) ``poses`` against the model, or against ``model`` standing in for it (the
+        simplified model that ranks the hypotheses before pruning)."""
+        model = self.model if model is None else model
         if isinstance(self.scorer, RenderCompareScorer):
-            return self.scorer.evaluate(self.model, obs, poses)
-        score = np.asarray(self.scorer.score(self.model, obs, poses), dtype=np.float64).reshape(-1)
+            return self.scorer.evaluate(model, obs, poses)
+        score = np.asarray(self.scorer.score(model, obs, poses), dtype=np.float64).reshape(-1)
         if score.size != len(poses):
             raise ValueError(f"scorer.score: returned {score.size} scores for {len(poses)} poses")
-        unc, seen = confidence_details(self._rasterizer, self.model, obs, poses, self.settings.score_size,
+        unc, seen = confidence_details(self._rasterizer, model, obs, poses, self.settings.score_size,
                                        self.settings.crop_margin)
         nan = np.full(len(poses), np.nan)
         return ScoreDetails(score, nan, nan, nan, seen, unc, np.zeros(len(poses), np.int64))
@@ -369,10 +372,12 @@ class PoseEstimator:
         t1 = time.perf_counter()
         n_hyp = len(hyps)
         if s.prune_keep > 0 and s.prune_keep < n_hyp and s.prune_after < s.iters_register:
-            # Optional speed-up (off by default; changes the paper's 504 x 5 protocol): refine all
-            # for prune_after iterations, keep the prune_keep best-scoring, refine those further.
-            P = self.refiner.refine(self.model, obs, hyps, s.prune_after)
-            keep = np.argsort(-self._details(obs, P).score, kind="stable")[: s.prune_keep]
+            # Our speed-up (on by default; changes the paper's 504 x 5 protocol; docs/pose.md): refine all for
+            # prune_after iterations on the model simplified to about prune_faces faces, keep the prune_keep
+            # best-scoring, refine those further on the full model.
+            coarse = simplified(self.model, s.prune_faces) if s.prune_faces else self.model
+            P = self.refiner.refine(coarse, obs, hyps, s.prune_after)
+            keep = np.argsort(-self._details(obs, P, coarse).score, kind="stable")[: s.prune_keep]
             P = self.refiner.refine(self.model, obs, P[keep], s.iters_register - s.prune_after)
         else:
             P = self.refiner.refine(self.model, obs, hyps, s.iters_register)

@@ -63,17 +63,21 @@ def photometric_direction(colors: np.ndarray) -> np.ndarray | None:
 
 
 class ModelCache:
-    """Keeps :class:`ModelArrays` of the last model seen (the online loop swaps models now and then)."""
+    """Keeps :class:`ModelArrays` of the last few models seen, by mesh version (the online loop swaps models now
+    and then; registration uses a simplified model beside the full one)."""
+
+    SIZE = 4
 
     def __init__(self) -> None:
-        self._arrays: ModelArrays | None = None
-        self._version = -1
+        self._arrays: dict[int, ModelArrays] = {}
 
     def get(self, mesh: ObjectMesh) -> ModelArrays:
-        a = self._arrays
-        if a is None or a.mesh is not mesh or self._version != mesh.version:
-            self._arrays = a = model_arrays(mesh)
-            self._version = mesh.version
+        a = self._arrays.pop(mesh.version, None)
+        if a is None:
+            a = model_arrays(mesh)
+            if len(self._arrays) >= self.SIZE:
+                self._arrays.pop(next(iter(self._arrays)))  # the least recently used
+        self._arrays[mesh.version] = a
         return a
 
 

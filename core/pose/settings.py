@@ -3,8 +3,9 @@
 One flat dataclass so that ``cli/_settings.py`` turns every field into a ``--flag`` with its
 help. The paper's protocol is the default: 42 x 12 = 504 hypotheses, 5 refinement iterations on
 the first frame and 2 on later frames, T_u = T_s = 0.5; except that after 2 iterations only the 64
-best-scoring hypotheses are refined further (``prune_keep``; 0 refines all 504 five times, as the paper):
-the same registrations at half the time (docs/pose.md).
+best-scoring hypotheses are refined further (``prune_keep``; 0 refines all 504 five times, as the paper),
+and those first 2 iterations render a simplified model (``prune_faces``): the same registrations in less
+than half the time (docs/pose.md).
 """
 
 from __future__ import annotations
@@ -107,6 +108,9 @@ class PoseSettings:
     prune_keep: int = field(default=64, metadata={
         "help": "after --prune-after iterations refine only the K best-scoring hypotheses further (0 = all, the paper)"})
     prune_after: int = field(default=2, metadata={"help": "iterations of every hypothesis before pruning (with --prune-keep > 0)"})
+    prune_faces: int = field(default=2000, metadata={
+        "help": "before pruning, render the hypotheses with the model simplified to about this many faces (at the "
+                "refinement crop most of a scan's faces are smaller than a pixel; 0 = the full model)"})
 
     # ---- frames
     min_valid_pixels: int = field(default=30, metadata={"help": "a frame needs this many mask pixels with valid depth"})
@@ -118,7 +122,8 @@ class PoseSettings:
         for name in ("n_views", "n_inplane", "gn_steps", "refine_size", "track_size", "score_size", "max_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PoseSettings.{name}: must be >= 1, got {getattr(self, name)}")
-        for name in ("iters_register", "iters_track", "prune_keep", "prune_after", "photo_iters", "relocalize_after",
+        for name in ("iters_register", "iters_track", "prune_keep", "prune_after", "prune_faces", "photo_iters",
+                     "relocalize_after",
                      "kp_every", "kp_min_inliers", "kp_side"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PoseSettings.{name}: must be >= 0, got {getattr(self, name)}")
