@@ -106,8 +106,12 @@ def write_K(path: str | Path, K: np.ndarray) -> None:
 def read_pose(path: str | Path) -> np.ndarray:
     path = Path(path)
     try:
-        T = np.loadtxt(path, dtype=np.float64)
-    except (OSError, ValueError) as e:
+        rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
+        try:  # plain rows of numbers, as write_pose writes them: 6x faster than np.loadtxt (docs/speed.md)
+            T = np.array(rows, dtype=np.float64)
+        except ValueError:  # comments, ragged rows, words: np.loadtxt's reading of it, and its message
+            T = np.loadtxt(path, dtype=np.float64)
+    except (OSError, ValueError, UnicodeDecodeError) as e:
         raise SequenceError(f"{path}: cannot read a 4x4 pose ({e})") from None
     if T.shape != (4, 4):
         raise SequenceError(f"{path}: expected a 4x4 matrix, got shape {T.shape}")

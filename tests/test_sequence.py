@@ -116,3 +116,25 @@ def test_rgb_reader_converts_every_png_kind_to_8_bit_rgb(tmp_path, rng):
         got = sq.read_rgb(tmp_path / f"{name}.png")
         assert got.dtype == np.uint8 and got.shape == (6, 7, 3) and got.flags["C_CONTIGUOUS"], name
         np.testing.assert_array_equal(got, expected, err_msg=name)
+
+
+def test_pose_files_read_as_numpy_reads_them(tmp_path, rng):
+    """``read_pose`` parses plain rows itself (faster); it must agree with ``np.loadtxt`` on what that reads
+    (comments, tabs, any float spelling) and reject what is not a finite 4x4 matrix, naming the file."""
+    from uapose.core.sequence import SequenceError, read_pose, write_pose
+
+    T = np.eye(4)
+    T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    T[:3, 3] = rng.normal(size=3)
+    write_pose(tmp_path / "a.txt", T)
+    np.testing.assert_array_equal(read_pose(tmp_path / "a.txt"), np.loadtxt(tmp_path / "a.txt"))
+    odd = "# object to camera\n" + "\n".join("\t".join(f"{v:.17e}" for v in row) + "  # row" for row in T) + "\n\n"
+    (tmp_path / "b.txt").write_text(odd)
+    np.testing.assert_array_equal(read_pose(tmp_path / "b.txt"), T)
+    for name, text, problem in [("c.txt", "1 0 0 0\n0 1 0 0\n0 0 1 0\n", "expected a 4x4 matrix"),
+                                ("d.txt", " ".join(["1"] * 16), "expected a 4x4 matrix"),
+                                ("e.txt", "1 0 0 0\n0 1 0\n0 0 1 0\n0 0 0 1\n", "cannot read a 4x4 pose"),
+                                ("f.txt", "1 0 0 nan\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "non-finite")]:
+        (tmp_path / name).write_text(text)
+        with pytest.raises(SequenceError, match=f"{name}.*{problem}"):
+            read_pose(tmp_path / name)
