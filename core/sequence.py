@@ -111,7 +111,7 @@ def read_pose(path: str | Path) -> np.ndarray:
             T = np.array(rows, dtype=np.float64)
         except ValueError:  # comments, ragged rows, words: np.loadtxt's reading of it, and its message
             T = np.loadtxt(path, dtype=np.float64)
-    except (OSError, ValueError, UnicodeDecodeError) as e:
+    except (OSError, ValueError) as e:  # ValueError includes a file that is not text (UnicodeDecodeError)
         raise SequenceError(f"{path}: cannot read a 4x4 pose ({e})") from None
     if T.shape != (4, 4):
         raise SequenceError(f"{path}: expected a 4x4 matrix, got shape {T.shape}")
