@@ -193,16 +193,22 @@ def _tick_until(op, ctx, condition, what: str, limit: float = 120.0):  # a cold 
     return result
 
 
-def _start_modal(tmp_path, monkeypatch, mode: str):
-    """A modal run on the fake engine in ``mode`` (its gates folder made): (op, context, settings, RUN, gates)."""
+def _settings_on_fake_engine(tmp_path, monkeypatch, mode: str = "good"):
+    """An empty scene whose settings point at a written sequence and ``tmp_path / "run"``, the fake engine in ``mode``."""
     monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", mode)))
     bpy.ops.wm.read_factory_settings(use_empty=True)
+    pg = bpy.context.scene.uapose
+    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(tmp_path / "run")
+    return pg
+
+
+def _start_modal(tmp_path, monkeypatch, mode: str):
+    """A modal run on the fake engine in ``mode`` (its gates folder made): (op, context, settings, RUN, gates)."""
+    pg = _settings_on_fake_engine(tmp_path, monkeypatch, mode)
     ctx = bpy.context
-    pg = ctx.scene.uapose
     run = tmp_path / "run"
     gates = Path(str(run) + ".gates")
     gates.mkdir()
-    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(run)
     op = ModalStandIn()
     op._job = op._start(ctx)  # what invoke() does before Blender's timer events
     op._job.modal_owner = True
@@ -246,20 +252,14 @@ def test_a_half_written_sequence_json_is_waited_for(addon, tmp_path, monkeypatch
 
 
 def test_a_run_that_leaves_no_readable_sequence_json_says_so(addon, tmp_path, monkeypatch):
-    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", "brokenjson")))
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pg = bpy.context.scene.uapose
-    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(tmp_path / "run")
+    pg = _settings_on_fake_engine(tmp_path, monkeypatch, "brokenjson")
     with pytest.raises(RuntimeError, match="sequence.json: missing or unreadable"):
         bpy.ops.uapose.run(wait=True)
     assert not pg.running and bpy.context.scene.camera is None
 
 
 def test_run_with_wait_blocks_until_the_engine_is_done(addon, tmp_path, monkeypatch):
-    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin")))
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pg = bpy.context.scene.uapose
-    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(tmp_path / "run")
+    pg = _settings_on_fake_engine(tmp_path, monkeypatch)
     assert bpy.ops.uapose.run(wait=True) == {"FINISHED"}
     assert not pg.running and pg.progress == 1.0
     assert pg.status == f"UA-Pose done: {D.N_FRAMES}/{D.N_FRAMES} frames in run"
@@ -267,10 +267,7 @@ def test_run_with_wait_blocks_until_the_engine_is_done(addon, tmp_path, monkeypa
 
 
 def test_a_failing_engine_shows_its_own_message(addon, tmp_path, monkeypatch):
-    monkeypatch.setenv("UAPOSE_ENGINE", str(fake_engine(tmp_path / "bin", "fail")))
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    pg = bpy.context.scene.uapose
-    pg.sequence_dir, pg.run_dir = str(D.write_sequence(tmp_path / "seq")), str(tmp_path / "run")
+    pg = _settings_on_fake_engine(tmp_path, monkeypatch, "fail")
     with pytest.raises(RuntimeError, match="cam_K.txt: missing"):
         bpy.ops.uapose.run(wait=True)
     assert not pg.running and pg.status.startswith("UA-Pose failed after 0 frames: uapose run:")
